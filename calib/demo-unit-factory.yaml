@@ -1,0 +1,1 @@
+../bins500_graph/data/calib/demo-unit-factory.yaml
