@@ -24,7 +24,9 @@ Units
     of :mod:`bins500_graph.units`.
 Time
     ``t_ns`` int64 nanoseconds in files (MCAP log time); ``t_s`` float64 seconds since the epoch
-    ``df.attrs["t0_ns"]`` in memory.  Samples are matched with ``np.searchsorted`` and an explicit
+    ``df.attrs["t0_ns"]`` in memory.  With ``meta.time_system == "gps"`` the epoch counts ns since
+    the GPS epoch 1980-01-06T00:00:00 GPST (no leap seconds); ``"utc"``: Unix ns; ``"relative"``:
+    an arbitrary zero.  Samples are matched with ``np.searchsorted`` and an explicit
     tolerance, never with float equality.
 IMU samples
     In memory the IMU is always a table of increments over the interval that *ends* at ``t_s``:

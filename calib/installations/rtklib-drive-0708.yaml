@@ -1,0 +1,26 @@
+# Installation of the real drive rtklib-drive-0708 (roof-mounted low-cost IMU + u-blox RTK, 2025-07-08).
+# Values from the publisher's configuration quoted in ../shared/data/rtklib-drive-0708/README.md.
+# Frames: vehicle v forward-right-down; IMU b = the sensor's own axes. Schema: docs/importers.md.
+schema_version: 1
+description: "rtklib-drive-0708: roof-mounted low-cost MEMS IMU and u-blox RTK receiver (publisher's configuration)"
+sensor:
+  model: "rtklib-drive-0708 low-cost MEMS IMU"
+  serial: "rtklib-drive-0708"
+  gnss_receiver: "u-blox (NAV-PVT, 4 Hz, RTK)"
+imu_mounting:
+  # IMU axes in the vehicle frame: R_vb = R(boresight_rpy_deg) @ R(rpy_deg), R(r, p, y) = Rz(y) Ry(p) Rx(r).
+  # The boresight is applied in vehicle axes (after the nominal mounting); checked on this drive:
+  # the centripetal acceleration does not leak into the longitudinal specific force (docs/importers.md).
+  rpy_deg: [180.0, 0.0, 180.0]
+  boresight_rpy_deg: [0.0, -6.79, 5.35]
+lever_arms_m:
+  # points from the system origin, vehicle frame forward-right-down [m]
+  imu: [0.0, 0.0, -0.65]
+  gnss_antenna: [0.0, -0.05, -0.65]
+time:
+  # the publisher's logging delay, added to the IMU time stamps (--time-offset overrides)
+  imu_time_offset_s: -0.125
+height:
+  # the .pos heights are above mean sea level; h_ellipsoid = H_msl + N
+  reference: msl
+  geoid_undulation_m: -17.0
