@@ -27,7 +27,11 @@ calibration coefficients").  Steps, per axis of both triads (six channels):
    threshold adapts; a block whose sigma departs from the median of the preceding
    ``noise_reference_s`` by more than ``noise_jump_ratio`` is logged ``noise_level``.  Floors:
    quantisation step / sqrt(12) (LSB given or detected from the data) and
-   ``sigma_floor_relative`` times the block's mean |increment| (ideal, noise-free data).
+   ``sigma_floor_relative`` times the block's mean |increment| (ideal, noise-free data).  A
+   channel whose measured white noise density lies below ``gyro_min_noise_rad_rts`` /
+   ``accel_min_noise_mps_rts`` (far below any real sensor) and which is not quantised has no noise
+   model for a chi-square test: its fault checks are off (stats say so), so ideal simulated data
+   pass through unchanged.
 5. *Stuck channel*: a run of at least ``stuck_min_samples`` identical raw values whose probability
    under the measured reference noise level (no floors), ``p_eq^(K-1)`` with
    ``p_eq = q / (2 sqrt(pi) sigma)``, is below ``stuck_probability_max``, is logged ``stuck`` (not
@@ -106,6 +110,8 @@ class PrefilterConfig:
     gyro_quantum_rad: float | None = None
     accel_quantum_mps: float | None = None
     sigma_floor_relative: float = 1e-6
+    gyro_min_noise_rad_rts: float = 3e-8
+    accel_min_noise_mps_rts: float = 1e-6
     smoothing_order: int = 0
     smoothing_cutoff_hz: float = 50.0
     apply_calibration: bool = True
@@ -666,6 +672,22 @@ def prefilter(imu: pd.DataFrame, calibration: Calibration | None, config: Prefil
 
         # 3-4. residuals, robust block sigma (with floors), noise-level test
         r, sig_blk, absmean_blk = _residuals_and_blocks(y, checkable, offsets, weights, block, 2)
+        # a chi-square check needs a noise model: a channel whose measured white noise lies below
+        # any real sensor's (ideal or noise-free simulated data) has none, and what the predictor
+        # then sees is the dynamics it cannot follow, not faults
+        min_density = cfg.gyro_min_noise_rad_rts if sensor == "gyro" else cfg.accel_min_noise_mps_rts
+        measured = float(np.nanmedian(sig_blk) * res_to_raw) if np.isfinite(sig_blk).any() else float("nan")
+        if np.isfinite(measured) and measured / math.sqrt(dt_nom) < min_density and quantum == 0.0:
+            y_work = y
+            if sos is not None:
+                y_work = _sosfilt(sos, y_work, zi_unit * y_work[0])
+            clean[ch] = y_work if norm is None else y_work / norm
+            stats["channels"][f"{sensor}_{axis}"] = {
+                "noise_sd_per_sample": measured, "noise_density_per_rts": measured / math.sqrt(dt_nom),
+                "quantum": quantum, "spikes": 0, "checks": "off: noise-free channel"}
+            log.info("prefilter: %s %s is noise-free (%.2e per sqrt(s) < %.1e): fault checks off",
+                     sensor, axis, measured / math.sqrt(dt_nom), min_density)
+            continue
         floor_res = np.maximum(quantum / math.sqrt(12.0), cfg.sigma_floor_relative * absmean_blk) / res_to_raw
         floor_res = np.maximum(floor_res, np.finfo(float).tiny)
         sig_floored = np.where(np.isfinite(sig_blk), np.maximum(sig_blk, floor_res), np.nan)

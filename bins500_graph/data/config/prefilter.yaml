@@ -18,6 +18,9 @@ dropped_dt_ratio: 1.5                # gap in t_s or dt above this times the nom
 gyro_quantum_rad: null               # angle-increment LSB [rad]; null = detect from the data, 0 = none
 accel_quantum_mps: null              # velocity-increment LSB [m/s]; null = detect, 0 = none
 sigma_floor_relative: 1.0e-6         # sigma floor relative to the block's mean |increment| (ideal data)
+gyro_min_noise_rad_rts: 3.0e-8      # below this measured white noise (0.0001 deg/sqrt(h), far below any real
+                                     # gyro) a channel is noise-free (ideal data): no fault checks on it
+accel_min_noise_mps_rts: 1.0e-6      # likewise for the accelerometers (0.1 ug/sqrt(Hz))
 smoothing_order: 0                   # Butterworth order; 0 = off (smoothing delays the signal)
 smoothing_cutoff_hz: 50.0            # Butterworth -3 dB frequency [Hz]
 apply_calibration: true              # u = (I + E(T))^-1 (raw - b(T) dt)
@@ -36,5 +39,7 @@ _schema:
   gyro_quantum_rad: {type: float, nullable: true, min: 0.0}
   accel_quantum_mps: {type: float, nullable: true, min: 0.0}
   sigma_floor_relative: {min: 0.0}
+  gyro_min_noise_rad_rts: {min: 0.0}
+  accel_min_noise_mps_rts: {min: 0.0}
   smoothing_order: {min: 0, max: 12}
   smoothing_cutoff_hz: {min: 0.0}

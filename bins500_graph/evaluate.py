@@ -1,0 +1,197 @@
+"""Accuracy of a forward run: errors against truth (or GNSS), consistency (NEES, NIS), outage protocol.
+
+Errors are *computed minus reference*: horizontal position error on WGS-84 radii (NED metres),
+velocity, and the attitude error ``phi = rotvec(R_nb_true R_nb_computed^T)`` (the filter's phi
+convention).  "vs truth" where the recording has truth, else "vs GNSS": the solution carried to the
+antenna (lever arm) against the GNSS fixes, which inside a protocol outage are exactly the cut-out
+fixes; ``reference`` in the summary says which.
+
+NEES uses the 9-state navigation block of the covariance at the GNSS epochs; NEES and NIS are
+reported divided by their degrees of freedom (1 = consistent).
+
+References
+----------
+Bar-Shalom, Y., Li, X. R., Kirubarajan, T. (2001). Estimation with Applications to Tracking and
+Navigation, section 5.4 (NEES, NIS).
+DESIGN.md, "Outage protocol".
+"""
+
+from __future__ import annotations
+
+import logging
+from typing import Any, Mapping
+
+import numpy as np
+import pandas as pd
+
+from bins500_graph import earth
+from bins500_graph.outage import (DEFAULT_OUTAGES_S, PERIOD_FACTOR, SHIFT_FRACTIONS, gnss_mask,
+                                  max_error_per_window, outage_windows, rms, windows_with_gnss)
+from bins500_graph.transform import quat_to_rotvec, R_to_quat, rpy_to_R, wrap_angle
+
+log = logging.getLogger(__name__)
+
+
+def _truth_at(truth: pd.DataFrame, t_s: np.ndarray) -> dict[str, np.ndarray]:
+    tt = truth.index.to_numpy(float)
+    out = {c: np.interp(t_s, tt, truth[c].to_numpy(float)) for c in ("lat", "lon", "h", "vel_n", "vel_e",
+                                                                      "vel_d", "roll", "pitch")}
+    out["heading"] = wrap_angle(np.interp(t_s, tt, np.unwrap(truth["heading"].to_numpy(float))))
+    return out
+
+
+def navigation_errors(traj: pd.DataFrame, truth: pd.DataFrame) -> pd.DataFrame:
+    """Errors of a trajectory table against truth, at the trajectory's times inside the truth span.
+
+    Returns a DataFrame (index ``t_s``) with ``pos_n, pos_e, pos_d`` [m], ``vel_n, vel_e, vel_d``
+    [m/s], ``att_n, att_e, att_d`` (phi) [rad], ``heading`` [rad], ``pos_h`` [m], ``vel_h`` [m/s].
+    """
+    t = traj.index.to_numpy(float)
+    tt = truth.index.to_numpy(float)
+    sel = (t >= tt[0]) & (t <= tt[-1])
+    t = t[sel]
+    tr = traj.loc[sel]
+    ref = _truth_at(truth, t)
+    d_n, d_e = earth.horizontal_error_wgs84(tr["lat"].to_numpy(), tr["lon"].to_numpy(), ref["lat"], ref["lon"],
+                                            ref["h"])
+    d_d = -(tr["h"].to_numpy() - ref["h"])
+    R_c = rpy_to_R(tr["roll"].to_numpy(), tr["pitch"].to_numpy(), tr["heading"].to_numpy())
+    R_t = rpy_to_R(ref["roll"], ref["pitch"], ref["heading"])
+    phi = quat_to_rotvec(R_to_quat(np.einsum("kij,klj->kil", R_t, R_c)))
+    out = pd.DataFrame({"pos_n": d_n, "pos_e": d_e, "pos_d": d_d,
+                        "vel_n": tr["vel_n"].to_numpy() - ref["vel_n"],
+                        "vel_e": tr["vel_e"].to_numpy() - ref["vel_e"],
+                        "vel_d": tr["vel_d"].to_numpy() - ref["vel_d"],
+                        "att_n": phi[:, 0], "att_e": phi[:, 1], "att_d": phi[:, 2],
+                        "heading": wrap_angle(tr["heading"].to_numpy() - ref["heading"])},
+                       index=pd.Index(t, name="t_s"))
+    out["pos_h"] = np.hypot(out["pos_n"], out["pos_e"])
+    out["vel_h"] = np.hypot(out["vel_n"], out["vel_e"])
+    return out
+
+
+def gnss_errors(traj: pd.DataFrame, gnss: pd.DataFrame, lever_b: np.ndarray) -> pd.DataFrame:
+    """Horizontal error [m] of the solution carried to the antenna against valid GNSS fixes.
+
+    ``traj`` is sampled at (or interpolated to) the fix times; returns index ``t_s`` with ``pos_n,
+    pos_e, pos_h``.
+    """
+    valid = gnss["fix"].to_numpy() > 0
+    valid &= np.all(np.isfinite(gnss[["lat", "lon", "h"]].to_numpy()), axis=1)
+    g = gnss.loc[valid]
+    t = g.index.to_numpy(float)
+    tt = traj.index.to_numpy(float)
+    sel = (t >= tt[0]) & (t <= tt[-1])
+    g, t = g.loc[sel], t[sel]
+    lat = np.interp(t, tt, traj["lat"].to_numpy())
+    lon = np.interp(t, tt, np.unwrap(traj["lon"].to_numpy()))
+    h = np.interp(t, tt, traj["h"].to_numpy())
+    R = rpy_to_R(np.interp(t, tt, traj["roll"].to_numpy()), np.interp(t, tt, traj["pitch"].to_numpy()),
+                 np.interp(t, tt, np.unwrap(traj["heading"].to_numpy())))
+    lever_n = R @ np.asarray(lever_b, float)
+    d_n, d_e = earth.horizontal_error_wgs84(lat, lon, g["lat"].to_numpy(), g["lon"].to_numpy(), g["h"].to_numpy())
+    d_n = d_n + lever_n[:, 0]
+    d_e = d_e + lever_n[:, 1]
+    return pd.DataFrame({"pos_n": d_n, "pos_e": d_e, "pos_h": np.hypot(d_n, d_e)}, index=pd.Index(t, name="t_s"))
+
+
+def nees_per_dof(result, truth: pd.DataFrame) -> np.ndarray:
+    """NEES / 9 of the navigation errors at the GNSS epochs of a forward result (k,)."""
+    ep = result.epochs
+    if len(ep) == 0:
+        return np.zeros(0)
+    err = navigation_errors(ep, truth)
+    keep = np.isin(ep.index.to_numpy(float), err.index.to_numpy(float))
+    cov = result.nav_cov[keep]
+    e = err[["pos_n", "pos_e", "pos_d", "vel_n", "vel_e", "vel_d", "att_n", "att_e", "att_d"]].to_numpy()
+    out = np.full(len(e), np.nan)
+    for k in range(len(e)):
+        try:
+            out[k] = float(e[k] @ np.linalg.solve(cov[k], e[k])) / 9.0
+        except np.linalg.LinAlgError:
+            pass
+    return out
+
+
+def forward_metrics(result, rec) -> dict[str, Any]:
+    """Summary metrics of one forward run after the navigation start (vs truth, else vs GNSS)."""
+    t0 = result.t_nav_start_s
+    traj = result.trajectory
+    traj = traj[traj.index > t0]
+    innov = result.innovations
+    nis = innov.loc[innov["status"] != "rejected", ["nis", "dof"]]
+    nis_mean = float(np.mean(nis["nis"] / nis["dof"])) if len(nis) else None
+    if rec.truth is not None and len(rec.truth):
+        err = navigation_errors(traj, rec.truth)
+        nees = nees_per_dof(result, rec.truth)
+        nees = nees[result.epochs.index.to_numpy()[:len(nees)] > t0] if len(nees) == len(result.epochs) else nees
+        return {"reference": "truth", "pos_rms_h_m": rms(err["pos_h"]), "vel_rms_h_mps": rms(err["vel_h"]),
+                "heading_rms_deg": float(np.degrees(rms(err["heading"]))),
+                "forward_nees_mean": float(np.nanmean(nees)) if len(nees) else None, "nis_mean": nis_mean}
+    err = gnss_errors(traj, rec.gnss, rec.meta.installation.lever_imu_to_ant_b)
+    return {"reference": "gnss", "pos_rms_h_m": rms(err["pos_h"]), "vel_rms_h_mps": None, "heading_rms_deg": None,
+            "forward_nees_mean": None, "nis_mean": nis_mean}
+
+
+def outage_metric(rec, config: Mapping | None, calibration, outage_s: float, period_s: float,
+                  t_nav_start_s: float, *, run=None) -> dict[str, Any]:
+    """Run the three shifted patterns of one outage length; returns the metric and its parts."""
+    from bins500_graph.filter.forward import run_forward
+
+    run = run or run_forward
+    t_gnss = rec.gnss.index.to_numpy(float)
+    t_end = float(rec.imu.index[-1])
+    maxima, windows_all, skipped_all = [], [], []
+    usable = (rec.gnss["fix"].to_numpy() > 0) & np.all(np.isfinite(rec.gnss[["lat", "lon", "h"]].to_numpy()), axis=1)
+    reference = "truth" if rec.truth is not None and len(rec.truth) else "gnss"
+    for frac in SHIFT_FRACTIONS:
+        windows = outage_windows(t_nav_start_s, t_end, outage_s, period_s, shift_s=frac * period_s)
+        windows, skipped = windows_with_gnss(windows, t_gnss, usable)
+        skipped_all.extend(skipped)
+        if not windows:
+            continue
+        res = run(rec, config, calibration, gnss_mask=gnss_mask(t_gnss, windows))
+        if reference == "truth":
+            err = navigation_errors(res.trajectory, rec.truth)["pos_h"]
+            t_err = err.index.to_numpy(float)
+        else:
+            # the cut-out fixes are the reference: the solution at the GNSS epochs (no update there)
+            err = gnss_errors(res.epochs, rec.gnss, rec.meta.installation.lever_imu_to_ant_b)["pos_h"]
+            t_err = err.index.to_numpy(float)
+        m = max_error_per_window(t_err, err.to_numpy(), windows)
+        maxima.extend(m.tolist())
+        windows_all.extend(windows)
+    return {"outage_s": outage_s, "period_s": period_s, "max_h_error_rms_m": rms(maxima),
+            "max_h_error_m": maxima, "windows": windows_all, "skipped_windows": skipped_all,
+            "reference": reference}
+
+
+def evaluate(rec, config: Mapping | None, calibration=None, outage_s: float | None = None,
+             period_s: float | None = None) -> dict[str, Any]:
+    """The outage protocol for the forward solution (DESIGN.md).
+
+    Returns ``{"forward": {pos_rms_h_m, vel_rms_h_mps, heading_rms_deg, outage: {"<len_s>": m}},
+    "consistency": {forward_nees_mean, smoothed_nees_mean, nis_mean}, "reference", "details",
+    "result"}`` (``result`` is the GNSS-aided :class:`ForwardResult` without outages).
+    """
+    from bins500_graph.filter.forward import run_forward
+
+    base = run_forward(rec, config, calibration)
+    metrics = forward_metrics(base, rec)
+    if outage_s is None:
+        lengths = [(o, PERIOD_FACTOR * o) for o in DEFAULT_OUTAGES_S]
+    else:
+        lengths = [(float(outage_s), float(period_s) if period_s is not None else PERIOD_FACTOR * float(outage_s))]
+    outage, details = {}, {}
+    for length, period in lengths:
+        part = outage_metric(rec, config, calibration, length, period, base.t_nav_start_s)
+        key = f"{length:g}"
+        outage[key] = part["max_h_error_rms_m"]
+        details[key] = part
+        log.info("outage %s s every %s s: %.3f m (%d outages)", key, period, part["max_h_error_rms_m"],
+                 len(part["max_h_error_m"]))
+    return {"forward": {"pos_rms_h_m": metrics["pos_rms_h_m"], "vel_rms_h_mps": metrics["vel_rms_h_mps"],
+                        "heading_rms_deg": metrics["heading_rms_deg"], "outage": outage},
+            "consistency": {"forward_nees_mean": metrics["forward_nees_mean"], "smoothed_nees_mean": None,
+                            "nis_mean": metrics["nis_mean"]},
+            "reference": metrics["reference"], "details": details, "result": base}

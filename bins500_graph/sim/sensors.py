@@ -1,0 +1,493 @@
+"""Inertial sensor error model of the simulator: presets, residual calibration, noise, quantisation, faults.
+
+Per triad (gyro, accelerometer), for each sample ``k`` with the true increment ``u_k`` over ``dt`` at
+temperature ``T_k`` (the pipeline of :func:`triad_output`, in this order)::
+
+    pre_k = (I + E(T_k)) u_k + b(T_k) dt       TriadCalibration(true_total).raw_from_true
+          + beta_k dt                          first-order Gauss-Markov bias (in-run instability)
+          + sigma_w sqrt(dt) n_k               white noise (ARW / VRW), n_k ~ N(0, I)
+    raw_k = q (round(S_k / q) - round(S_{k-1} / q)),  S_k = sum_{j<=k} pre_j    quantisation
+    faults: spikes (one axis of one sample), stuck axes (held at the previous output), dropped samples
+
+``true_total = factory + residual`` (:func:`combine_calibrations`): the factory calibration comes from
+the calibration file named by the preset, the residual is drawn per seed from the preset's ranges
+(:func:`draw_residual`).  The Gauss-Markov process is sampled exactly at the IMU rate,
+``beta_k = phi beta_{k-1} + sigma sqrt(1 - phi^2) w_k``, ``phi = exp(-dt / tau)``, started from its
+stationary distribution; its drift is ``1 / tau`` and its diffusion ``2 sigma^2 / tau`` (continuous
+form ``d beta = -beta / tau dt + sqrt(2 sigma^2 / tau) dW``).  Quantising the running sum keeps the
+quantisation residue ``S_k - q round(S_k / q)`` within ``q / 2`` for ever: it never accumulates.
+
+Presets are YAML files in ``bins500_graph/data/sensors/`` (``bins500``: FOG unit, ``mems``: tactical
+MEMS) with human units in the keys, converted to SI once in :func:`load_sensor_preset`.
+
+References
+----------
+Groves, P. D. (2013), section 4.4 (inertial sensor errors, eq. 4.18) and 14.2.7 (Gauss-Markov).
+IEEE Std 952-1997, annex C (FOG noise terms: angle random walk, bias instability, quantisation).
+Savage, P. G. (1998), part 1, section 6 (pulse-integrating outputs quantise accumulated angle).
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+from scipy.signal import lfilter
+
+from bins500_graph.calibration import MISALIGN_PAIRS, Calibration, TriadCalibration
+from bins500_graph.errors import Bins500Error
+from bins500_graph.units import (ARCSEC_TO_RAD, DEG_RTH_TO_RAD_RTS, DEG_TO_RAD, DPH_TO_RPS, MG_TO_MPS2,
+                                 MPS_RTH_TO_MPS_RTS, PPM_TO_UNIT, RAD_TO_ARCSEC, RAD_TO_DEG, RPS_TO_DPH,
+                                 MPS2_TO_MG)
+
+SENSOR_DIR = Path(__file__).resolve().parents[1] / "data" / "sensors"
+CALIB_DIR = Path(__file__).resolve().parents[1] / "data" / "calib"
+AXES = ("x", "y", "z")
+_CAL_CHUNK = 500_000  # samples per block of the calibration model
+FIX_CODES = {"none": 0, "single": 1, "dgnss": 2, "rtk_float": 3, "rtk_fixed": 4}
+
+# file keys per triad: (key, SI factor, is a [lo, hi] range)
+_TRIAD_KEYS = {
+    "gyro": {"residual_bias_dph": (DPH_TO_RPS, True), "residual_scale_ppm": (PPM_TO_UNIT, True),
+             "residual_misalign_arcsec": (ARCSEC_TO_RAD, True),
+             "residual_bias_temp_dph_per_c": (DPH_TO_RPS, True),
+             "residual_scale_temp_ppm_per_c": (PPM_TO_UNIT, True),
+             "gm_sigma_dph": (DPH_TO_RPS, False), "gm_tau_s": (1.0, False),
+             "arw_deg_rth": (DEG_RTH_TO_RAD_RTS, False), "quantum_arcsec": (ARCSEC_TO_RAD, False),
+             "spike_per_h": (1.0, False), "spike_deg": (DEG_TO_RAD, False), "stuck_per_h": (1.0, False),
+             "stuck_samples": (1.0, True)},
+    "accel": {"residual_bias_mg": (MG_TO_MPS2, True), "residual_scale_ppm": (PPM_TO_UNIT, True),
+              "residual_misalign_arcsec": (ARCSEC_TO_RAD, True),
+              "residual_bias_temp_mg_per_c": (MG_TO_MPS2, True),
+              "residual_scale_temp_ppm_per_c": (PPM_TO_UNIT, True),
+              "gm_sigma_mg": (MG_TO_MPS2, False), "gm_tau_s": (1.0, False),
+              "vrw_mps_rth": (MPS_RTH_TO_MPS_RTS, False), "quantum_mps": (1.0, False),
+              "spike_per_h": (1.0, False), "spike_mps": (1.0, False), "stuck_per_h": (1.0, False),
+              "stuck_samples": (1.0, True)},
+}
+_SECTION_KEYS = {
+    "imu": ("dropped_per_h",),
+    "temperature": ("start_c", "end_c", "tau_s", "ripple_c", "ripple_period_s"),
+    "gnss": ("sd_horizontal_m", "sd_vertical_m", "sd_vel_mps", "fix", "num_sats", "outlier_fraction",
+             "outlier_m"),
+    "installation": ("boresight_rpy_deg", "lever_imu_to_ant_m"),
+}
+_TOP_KEYS = ("schema_version", "name", "model", "gnss_receiver", "factory_calibration", "gyro", "accel",
+             "imu", "temperature", "gnss", "installation")
+
+
+@dataclass(frozen=True)
+class TriadNoise:
+    """Stochastic and residual-range parameters of one triad, SI.
+
+    Attributes
+    ----------
+    residual_bias, residual_scale, residual_misalign, residual_bias_temp, residual_scale_temp : (2,)
+        Magnitude ranges [lo, hi] of the residual (post-factory) errors: bias [rad/s or m/s^2], scale
+        [-], misalignment [rad], thermal bias [unit/deg C], thermal scale [1/deg C].
+    gm_sigma : float  Gauss-Markov steady-state sigma [rad/s or m/s^2]
+    gm_tau_s : float  correlation time [s]
+    white : float  white-noise density [rad/sqrt(s) or m/s/sqrt(s)]
+    quantum : float  increment quantum [rad or m/s]; 0 turns quantisation off
+    spike_per_h, stuck_per_h : float  fault rates [1/h]
+    spike_size : float  maximum spike [rad or m/s]
+    stuck_samples : (2,)  range of stuck lengths [samples]
+    """
+
+    residual_bias: tuple = (0.0, 0.0)
+    residual_scale: tuple = (0.0, 0.0)
+    residual_misalign: tuple = (0.0, 0.0)
+    residual_bias_temp: tuple = (0.0, 0.0)
+    residual_scale_temp: tuple = (0.0, 0.0)
+    gm_sigma: float = 0.0
+    gm_tau_s: float = 1.0
+    white: float = 0.0
+    quantum: float = 0.0
+    spike_per_h: float = 0.0
+    spike_size: float = 0.0
+    stuck_per_h: float = 0.0
+    stuck_samples: tuple = (1, 1)
+
+
+@dataclass(frozen=True)
+class SensorPreset:
+    """A simulator sensor preset in SI (see ``data/sensors/bins500.yaml`` for the file form).
+
+    ``file`` keeps the preset's file content verbatim (human units) for the recording's metadata.
+    """
+
+    name: str
+    model: str
+    gnss_receiver: str
+    factory_calibration: str
+    gyro: TriadNoise
+    accel: TriadNoise
+    dropped_per_h: float
+    temperature: dict
+    gnss: dict
+    boresight_rpy: np.ndarray
+    lever_imu_to_ant_b: np.ndarray
+    file: dict
+
+    def triad(self, name: str) -> TriadNoise:
+        return {"gyro": self.gyro, "accel": self.accel}[name]
+
+    def factory_calibration_path(self) -> Path:
+        """Path of the factory calibration file named by the preset (relative to ``data/calib``)."""
+        path = Path(self.factory_calibration)
+        return path if path.is_absolute() else CALIB_DIR / path
+
+
+def _fail(message: str, path) -> None:
+    raise Bins500Error(message, path)
+
+
+def _num(value, key, path) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not np.isfinite(value):
+        _fail(f"{key}: expected a finite number, got {value!r}", path)
+    return float(value)
+
+
+def _range(value, key, path) -> tuple:
+    if not isinstance(value, (list, tuple)) or len(value) != 2:
+        _fail(f"{key}: expected [lo, hi], got {value!r}", path)
+    lo, hi = (_num(v, key, path) for v in value)
+    if lo < 0.0 or hi < lo:
+        _fail(f"{key}: expected 0 <= lo <= hi, got {value!r}", path)
+    return lo, hi
+
+
+def _check_keys(section, allowed, prefix, path) -> None:
+    if not isinstance(section, dict):
+        _fail(f"{prefix}: expected a mapping", path)
+    unknown = sorted(set(section) - set(allowed))
+    if unknown:
+        _fail(f"unknown key {prefix}.{unknown[0]} (allowed: {', '.join(allowed)})", path)
+    missing = [k for k in allowed if k not in section]
+    if missing:
+        _fail(f"missing key {prefix}.{missing[0]}", path)
+
+
+def sensor_preset_from_dict(d: dict, path=None) -> SensorPreset:
+    """Validate a preset's file form (human units) and convert it to SI.
+
+    Raises
+    ------
+    Bins500Error
+        Unknown or missing key, wrong type, bad range; one line naming the file and the key.
+    """
+    _check_keys(d, _TOP_KEYS, "preset", path)
+    if d["schema_version"] != 1:
+        _fail(f"schema_version: unsupported {d['schema_version']!r}", path)
+    triads = {}
+    for triad, keys in _TRIAD_KEYS.items():
+        section = d[triad]
+        _check_keys(section, tuple(keys), triad, path)
+        values = {}
+        for key, (factor, is_range) in keys.items():
+            dotted = f"{triad}.{key}"
+            if is_range:
+                lo, hi = _range(section[key], dotted, path)
+                values[key] = (lo * factor, hi * factor)
+            else:
+                v = _num(section[key], dotted, path)
+                if v < 0.0:
+                    _fail(f"{dotted}: must be non-negative", path)
+                values[key] = v * factor
+        if values["gm_tau_s"] <= 0.0:
+            _fail(f"{triad}.gm_tau_s: must be positive", path)
+        bias_key = "residual_bias_dph" if triad == "gyro" else "residual_bias_mg"
+        temp_key = "residual_bias_temp_dph_per_c" if triad == "gyro" else "residual_bias_temp_mg_per_c"
+        triads[triad] = TriadNoise(
+            residual_bias=values[bias_key], residual_scale=values["residual_scale_ppm"],
+            residual_misalign=values["residual_misalign_arcsec"], residual_bias_temp=values[temp_key],
+            residual_scale_temp=values["residual_scale_temp_ppm_per_c"],
+            gm_sigma=values["gm_sigma_dph" if triad == "gyro" else "gm_sigma_mg"], gm_tau_s=values["gm_tau_s"],
+            white=values["arw_deg_rth" if triad == "gyro" else "vrw_mps_rth"],
+            quantum=values["quantum_arcsec" if triad == "gyro" else "quantum_mps"],
+            spike_per_h=values["spike_per_h"], spike_size=values["spike_deg" if triad == "gyro" else "spike_mps"],
+            stuck_per_h=values["stuck_per_h"],
+            stuck_samples=(int(values["stuck_samples"][0]), int(values["stuck_samples"][1])))
+    for name, keys in _SECTION_KEYS.items():
+        _check_keys(d[name], keys, name, path)
+    temp = d["temperature"]
+    temperature = {k: _num(temp[k], f"temperature.{k}", path) for k in ("start_c", "end_c", "tau_s")}
+    ripple_c = [_num(v, "temperature.ripple_c", path) for v in temp["ripple_c"]]
+    ripple_p = [_num(v, "temperature.ripple_period_s", path) for v in temp["ripple_period_s"]]
+    if len(ripple_c) != len(ripple_p) or any(p <= 0 for p in ripple_p) or temperature["tau_s"] <= 0:
+        _fail("temperature: ripple_c and ripple_period_s need equal lengths, periods and tau_s > 0", path)
+    temperature.update(ripple_c=ripple_c, ripple_period_s=ripple_p)
+    g = d["gnss"]
+    if g["fix"] not in FIX_CODES:
+        _fail(f"gnss.fix: {g['fix']!r} is not one of {', '.join(FIX_CODES)}", path)
+    gnss = {"sd_horizontal_m": _num(g["sd_horizontal_m"], "gnss.sd_horizontal_m", path),
+            "sd_vertical_m": _num(g["sd_vertical_m"], "gnss.sd_vertical_m", path),
+            "sd_vel_mps": _num(g["sd_vel_mps"], "gnss.sd_vel_mps", path),
+            "fix": FIX_CODES[g["fix"]],
+            "num_sats": _range(g["num_sats"], "gnss.num_sats", path),
+            "outlier_fraction": _num(g["outlier_fraction"], "gnss.outlier_fraction", path),
+            "outlier_m": _range(g["outlier_m"], "gnss.outlier_m", path)}
+    inst = d["installation"]
+    boresight = np.array([_num(v, "installation.boresight_rpy_deg", path) for v in inst["boresight_rpy_deg"]])
+    lever = np.array([_num(v, "installation.lever_imu_to_ant_m", path) for v in inst["lever_imu_to_ant_m"]])
+    if boresight.shape != (3,) or lever.shape != (3,):
+        _fail("installation: boresight_rpy_deg and lever_imu_to_ant_m need 3 numbers each", path)
+    return SensorPreset(name=str(d["name"]), model=str(d["model"]), gnss_receiver=str(d["gnss_receiver"]),
+                        factory_calibration=str(d["factory_calibration"]), gyro=triads["gyro"],
+                        accel=triads["accel"],
+                        dropped_per_h=_num(d["imu"]["dropped_per_h"], "imu.dropped_per_h", path),
+                        temperature=temperature, gnss=gnss, boresight_rpy=boresight * DEG_TO_RAD,
+                        lever_imu_to_ant_b=lever, file=d)
+
+
+def load_sensor_preset(name_or_path: str | os.PathLike) -> SensorPreset:
+    """A preset by name (``bins500``, ``mems``: package data) or from a YAML file path."""
+    text = os.fspath(name_or_path)
+    path = SENSOR_DIR / f"{text}.yaml" if (SENSOR_DIR / f"{text}.yaml").is_file() else Path(text)
+    if not path.is_file():
+        names = sorted(p.stem for p in SENSOR_DIR.glob("*.yaml"))
+        raise Bins500Error(f"unknown sensor preset {text!r} (choose one of {', '.join(names)} or give a YAML file)")
+    try:
+        d = yaml.safe_load(path.read_text())
+    except (OSError, yaml.YAMLError) as exc:
+        raise Bins500Error(f"cannot read sensor preset: {' '.join(str(exc).split())}", path) from None
+    return sensor_preset_from_dict(d, path)
+
+
+# ---------------------------------------------------------------------------- residual calibration
+def _signed(rng: np.random.Generator, lo_hi: tuple, size) -> np.ndarray:
+    return rng.uniform(lo_hi[0], lo_hi[1], size) * rng.choice([-1.0, 1.0], size)
+
+
+def draw_residual(preset: SensorPreset, rng: np.random.Generator) -> Calibration:
+    """Residual (post-factory) calibration errors drawn from the preset's ranges: magnitude uniform in
+    [lo, hi], random sign, per component; thermal reference as the factory's (set by the caller)."""
+    triads = {}
+    for name in ("gyro", "accel"):
+        p = preset.triad(name)
+        misalign = np.zeros((3, 3))
+        values = _signed(rng, p.residual_misalign, 6)
+        for (i, j), v in zip(MISALIGN_PAIRS, values):
+            misalign[i, j] = v
+        triads[name] = TriadCalibration(bias=_signed(rng, p.residual_bias, 3),
+                                        scale=_signed(rng, p.residual_scale, 3), misalign=misalign,
+                                        bias_temp=_signed(rng, p.residual_bias_temp, 3),
+                                        scale_temp=_signed(rng, p.residual_scale_temp, 3))
+    return Calibration(gyro=triads["gyro"], accel=triads["accel"])
+
+
+def combine_calibrations(factory: Calibration, residual: Calibration, **fields: Any) -> Calibration:
+    """``factory + residual`` parameter by parameter (thermal reference of the factory)."""
+    triads = {}
+    for name in ("gyro", "accel"):
+        f, r = factory.triad(name), residual.triad(name)
+        triads[name] = TriadCalibration(bias=f.bias + r.bias, scale=f.scale + r.scale,
+                                        misalign=f.misalign + r.misalign, bias_temp=f.bias_temp + r.bias_temp,
+                                        scale_temp=f.scale_temp + r.scale_temp, temp_ref_c=f.temp_ref_c)
+    return Calibration(gyro=triads["gyro"], accel=triads["accel"], **fields)
+
+
+def with_temp_ref(cal: Calibration, temp_ref_c: float, **fields: Any) -> Calibration:
+    """The same parameters with another thermal reference temperature (for residual records)."""
+    triads = {}
+    for name in ("gyro", "accel"):
+        t = cal.triad(name)
+        triads[name] = TriadCalibration(bias=t.bias, scale=t.scale, misalign=t.misalign, bias_temp=t.bias_temp,
+                                        scale_temp=t.scale_temp, temp_ref_c=temp_ref_c)
+    return Calibration(gyro=triads["gyro"], accel=triads["accel"], **fields)
+
+
+# ---------------------------------------------------------------------------- temperature
+@dataclass(frozen=True)
+class TemperatureProfile:
+    """IMU temperature: exponential warm-up plus sinusoidal ripple.
+
+    ``T(t) = end + (start - end) exp(-t / tau) + sum_i A_i sin(2 pi t / P_i + phase_i)`` [deg C].
+    """
+
+    start_c: float
+    end_c: float
+    tau_s: float
+    ripple_c: tuple
+    ripple_period_s: tuple
+    ripple_phase_rad: tuple
+
+    @classmethod
+    def from_preset(cls, preset: SensorPreset, rng: np.random.Generator) -> "TemperatureProfile":
+        tp = preset.temperature
+        phases = tuple(float(x) for x in rng.uniform(0.0, 2.0 * np.pi, len(tp["ripple_c"])))
+        return cls(tp["start_c"], tp["end_c"], tp["tau_s"], tuple(tp["ripple_c"]), tuple(tp["ripple_period_s"]),
+                   phases)
+
+    def temp_c(self, t_s) -> np.ndarray:
+        """Temperature [deg C] at times ``t_s`` [s]."""
+        t = np.asarray(t_s, float)
+        out = self.end_c + (self.start_c - self.end_c) * np.exp(-t / self.tau_s)
+        for amp, period, phase in zip(self.ripple_c, self.ripple_period_s, self.ripple_phase_rad):
+            out = out + amp * np.sin(2.0 * np.pi * t / period + phase)
+        return out
+
+    def to_dict(self) -> dict:
+        return {"start_c": self.start_c, "end_c": self.end_c, "tau_s": self.tau_s,
+                "ripple_c": list(self.ripple_c), "ripple_period_s": list(self.ripple_period_s),
+                "ripple_phase_rad": list(self.ripple_phase_rad),
+                "formula": "end_c + (start_c - end_c) exp(-t/tau_s) + sum ripple_c sin(2 pi t/period + phase)"}
+
+
+# ---------------------------------------------------------------------------- stochastic parts
+def gauss_markov(n: int, dt: float, sigma: float, tau_s: float, rng: np.random.Generator,
+                 axes: int = 3) -> np.ndarray:
+    """First-order Gauss-Markov sequence sampled exactly every ``dt``, stationary from the start.
+
+    Returns
+    -------
+    (n + 1, axes) ndarray
+        Row 0 is the state at the start; row ``k`` the value during sample ``k`` (ending at ``k dt``).
+    """
+    out = np.zeros((n + 1, axes))
+    if sigma == 0.0 or n == 0:
+        return out
+    phi = np.exp(-dt / tau_s)
+    drive = sigma * np.sqrt(-np.expm1(-2.0 * dt / tau_s))  # sigma sqrt(1 - phi^2), accurate for dt << tau
+    out[0] = sigma * rng.standard_normal(axes)
+    w = rng.standard_normal((n, axes))
+    out[1:], _ = lfilter([drive], [1.0, -phi], w, axis=0, zi=(phi * out[0])[None, :])
+    return out
+
+
+def quantise_running_sum(increments: np.ndarray, quantum: float) -> np.ndarray:
+    """Quantise the running sum of increments (k, 3) and difference it: the residue stays within q/2."""
+    if quantum <= 0.0:
+        return np.array(increments, float, copy=True)
+    counts = np.rint(np.cumsum(increments, axis=0) / quantum)
+    out = np.diff(counts, axis=0, prepend=0.0) * quantum
+    return out
+
+
+def triad_output(true_inc: np.ndarray, dt: np.ndarray, temp_c: np.ndarray | None, cal: TriadCalibration,
+                 gm_bias: np.ndarray | None, white: float, quantum: float,
+                 rng: np.random.Generator | None) -> np.ndarray:
+    """One triad's output before faults (see the module docstring for the pipeline).
+
+    Parameters
+    ----------
+    true_inc : (k, 3) ndarray  true increments [rad or m/s], body axes
+    dt : (k,) ndarray  sample intervals [s]
+    temp_c : (k,) ndarray or None  temperature [deg C]
+    cal : TriadCalibration  the unit's true total parameters
+    gm_bias : (k, 3) ndarray or None  Gauss-Markov bias during each sample [rad/s or m/s^2]
+    white : float  white-noise density [unit/sqrt(s)]
+    quantum : float  [rad or m/s]; 0 for none
+    rng : Generator  for the white noise (may be None when ``white`` is 0)
+    """
+    out = np.empty_like(np.asarray(true_inc, float))
+    for lo in range(0, len(out), _CAL_CHUNK):  # bounded memory: raw_from_true builds (k, 3, 3) matrices
+        hi = min(lo + _CAL_CHUNK, len(out))
+        out[lo:hi] = cal.raw_from_true(true_inc[lo:hi], dt[lo:hi], None if temp_c is None else temp_c[lo:hi])
+    if gm_bias is not None:
+        out += gm_bias * dt[:, None]
+    if white > 0.0:
+        out += white * np.sqrt(dt)[:, None] * rng.standard_normal(true_inc.shape)
+    return quantise_running_sum(out, quantum)
+
+
+def _fault_slots(n: int, count: int, rng: np.random.Generator, spacing: int = 20) -> np.ndarray:
+    """Distinct sample indices at least ``spacing`` apart, away from the first and last samples."""
+    slots = max((n - 2 * spacing) // spacing, 0)
+    count = min(count, slots)
+    if count == 0:
+        return np.zeros(0, dtype=np.int64)
+    return np.sort(rng.choice(slots, size=count, replace=False)).astype(np.int64) * spacing + spacing
+
+
+def inject_faults(gyro: np.ndarray, accel: np.ndarray, t_s: np.ndarray, preset: SensorPreset,
+                  rng: np.random.Generator):
+    """Rare faults at random samples: spikes, stuck axes, dropped samples.
+
+    Returns
+    -------
+    gyro, accel : (k, 3) ndarray  outputs with spikes and stuck axes (new arrays)
+    keep : (k,) bool ndarray  False for dropped samples
+    faults : list of dict
+        ``{"t_s", "sensor", "axis", "kind", "size", "unit"}`` per fault, sorted by time; a stuck fault
+        also has ``"end_t_s"`` (its last held sample).  Spikes: ``size`` in deg (gyro) or m/s (accel);
+        stuck: ``size`` in samples; dropped: sensor ``"imu"``, axis ``None``, size 1 sample.
+    """
+    out = {"gyro": np.array(gyro, float, copy=True), "accel": np.array(accel, float, copy=True)}
+    n = len(t_s)
+    hours = (n * np.median(np.diff(t_s)) if n > 1 else 0.0) / 3600.0
+    plan = []
+    for sensor in ("gyro", "accel"):
+        p = preset.triad(sensor)
+        plan += [(sensor, "spike")] * int(rng.poisson(p.spike_per_h * hours))
+        plan += [(sensor, "stuck")] * int(rng.poisson(p.stuck_per_h * hours))
+    plan += [("imu", "dropped")] * int(rng.poisson(preset.dropped_per_h * hours))
+    order = rng.permutation(len(plan))
+    slots = _fault_slots(n, len(plan), rng)
+    faults = []
+    keep = np.ones(n, dtype=bool)
+    for slot, idx in zip(slots, order):
+        sensor, kind = plan[idx]
+        k = int(slot)
+        if kind == "dropped":
+            keep[k] = False
+            faults.append({"t_s": float(t_s[k]), "sensor": "imu", "axis": None, "kind": "dropped",
+                           "size": 1, "unit": "samples"})
+            continue
+        axis = int(rng.integers(3))
+        p = preset.triad(sensor)
+        arr = out[sensor]
+        if kind == "spike":
+            size = float(rng.choice([-1.0, 1.0]) * rng.uniform(0.5, 1.0) * p.spike_size)
+            arr[k, axis] += size
+            human, unit = (size * RAD_TO_DEG, "deg") if sensor == "gyro" else (size, "mps")
+            faults.append({"t_s": float(t_s[k]), "sensor": sensor, "axis": AXES[axis], "kind": "spike",
+                           "size": human, "unit": unit})
+        else:
+            length = int(rng.integers(p.stuck_samples[0], p.stuck_samples[1] + 1))
+            length = max(1, min(length, n - k))
+            arr[k:k + length, axis] = arr[k - 1, axis]
+            faults.append({"t_s": float(t_s[k]), "end_t_s": float(t_s[k + length - 1]), "sensor": sensor,
+                           "axis": AXES[axis], "kind": "stuck", "size": length, "unit": "samples"})
+    faults.sort(key=lambda f: f["t_s"])
+    return out["gyro"], out["accel"], keep, faults
+
+
+def noise_record(preset: SensorPreset) -> dict:
+    """The stochastic parameters in human units for ``meta.true_sensor_errors["noise"]``."""
+    g, a = preset.gyro, preset.accel
+    return {
+        "gyro_arw_deg_rth": g.white / DEG_RTH_TO_RAD_RTS,
+        "gyro_bias_instability_dph": g.gm_sigma * RPS_TO_DPH,
+        "gyro_gm_sigma_dph": g.gm_sigma * RPS_TO_DPH,
+        "gyro_gm_tau_s": g.gm_tau_s,
+        "gyro_gm_drift_per_s": 1.0 / g.gm_tau_s,
+        "gyro_gm_diffusion_rad2_per_s3": 2.0 * g.gm_sigma ** 2 / g.gm_tau_s,
+        "gyro_quantum_arcsec": g.quantum * RAD_TO_ARCSEC,
+        "accel_vrw_mps_rth": a.white / MPS_RTH_TO_MPS_RTS,
+        "accel_bias_instability_mg": a.gm_sigma * MPS2_TO_MG,
+        "accel_gm_sigma_mg": a.gm_sigma * MPS2_TO_MG,
+        "accel_gm_tau_s": a.gm_tau_s,
+        "accel_gm_drift_per_s": 1.0 / a.gm_tau_s,
+        "accel_gm_diffusion_m2_per_s5": 2.0 * a.gm_sigma ** 2 / a.gm_tau_s,
+        "accel_quantum_mps": a.quantum,
+        "quantisation": "running sum of increments quantised (residue bounded by quantum/2)",
+        "gm_model": "beta_k = exp(-dt/tau) beta_{k-1} + sigma sqrt(1 - exp(-2 dt/tau)) w_k at the IMU rate; "
+                    "truth columns gyro_gm_x..z [rad/s], accel_gm_x..z [m/s^2]",
+    }
+
+
+def ideal_preset(preset: SensorPreset) -> SensorPreset:
+    """The same preset with every error off (residual ranges, noise, quantum, faults, GNSS noise);
+    the installation (mounting, lever arm) is kept."""
+    zero = TriadNoise()
+    gnss = dict(preset.gnss, outlier_fraction=0.0)
+    return SensorPreset(name=preset.name, model=preset.model, gnss_receiver=preset.gnss_receiver,
+                        factory_calibration=preset.factory_calibration, gyro=zero, accel=zero,
+                        dropped_per_h=0.0, temperature=preset.temperature, gnss=gnss,
+                        boresight_rpy=preset.boresight_rpy, lever_imu_to_ant_b=preset.lever_imu_to_ant_b,
+                        file=preset.file)
