@@ -38,6 +38,9 @@ TRUTH_POS_COLUMNS = ("lat", "lon", "h")  # IMU (body-frame origin) position
 TRUTH_VEL_COLUMNS = ("vel_n", "vel_e", "vel_d")
 TRUTH_ATT_COLUMNS = ("roll", "pitch", "heading")  # of R_nb (IMU axes)
 TRUTH_COLUMNS = TRUTH_POS_COLUMNS + TRUTH_VEL_COLUMNS + TRUTH_ATT_COLUMNS
+# optional truth columns of simulated drives: the Gauss-Markov (in-run) bias realisation
+TRUTH_GM_COLUMNS = (tuple(f"gyro_gm_{a}" for a in AXES)  # [rad/s]
+                    + tuple(f"accel_gm_{a}" for a in AXES))  # [m/s^2]
 
 TEMPERATURE_COLUMNS = ("temp_c",)  # IMU temperature [deg C]
 

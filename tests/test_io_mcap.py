@@ -490,3 +490,19 @@ def test_foreign_mcap_is_refused(tmp_path):
         w.finish()
     with pytest.raises(Bins500Error, match="not a bins500 recording"):
         read_info(path)
+
+
+def test_sensor_error_truth_round_trips(tmp_path):
+    """The simulator's Gauss-Markov bias realisation survives the file (topic /truth/sensor_errors)."""
+    from bins500_graph.recording import TRUTH_GM_COLUMNS
+    from bins500_graph.sim.simulate import simulate
+
+    rec = simulate("figure8", duration_s=90, align_s=30, imu_rate_hz=100, seed=5)
+    path = tmp_path / "gm.mcap"
+    write_recording(path, rec)
+    back = read_recording(path)
+    for col in TRUTH_GM_COLUMNS:
+        np.testing.assert_array_equal(back.truth[col].to_numpy(), rec.truth[col].to_numpy())
+    assert np.any(back.truth["gyro_gm_x"].to_numpy() != 0.0)
+    topics = {c["topic"] for c in read_info(path)["channels"]}
+    assert "/truth/sensor_errors" in topics

@@ -58,6 +58,7 @@ from bins500_graph.recording import (
     IMU_COLUMNS,
     TEMPERATURE_COLUMNS,
     TRUTH_COLUMNS,
+    TRUTH_GM_COLUMNS,
     InstallationMeta,
     Recording,
     RecordingMeta,
@@ -80,6 +81,7 @@ TOPIC_IMU = "/imu"
 TOPIC_GNSS = "/gnss"
 TOPIC_TEMPERATURE = "/imu/temperature"
 TOPIC_TRUTH = "/truth"
+TOPIC_TRUTH_SENSOR = "/truth/sensor_errors"
 
 IMU_BATCH_S = 0.1  # about 100 samples per message at 1 kHz (DESIGN pitfall 4)
 SLOW_BATCH_S = 1.0  # GNSS, temperature, truth
@@ -153,8 +155,16 @@ TRUTH_BATCH = BatchType(
      ("float64", "pitch_deg", "pitch of R_nb [deg]"),
      ("float64", "heading_deg", "heading of R_nb [deg]")),
     doc="A batch of the true trajectory of a simulated drive (about 1 s).")
+TRUTH_SENSOR_BATCH = BatchType(
+    "bins500_msgs/msg/SensorErrorTruthBatch",
+    (("int64", "t_ns", "time [ns]"),)
+    + tuple(("float64", f"gyro_gm_{a}_rps", f"true Gauss-Markov gyro bias, axis {a} [rad/s]") for a in AXES)
+    + tuple(("float64", f"accel_gm_{a}_mps2", f"true Gauss-Markov accelerometer bias, axis {a} [m/s^2]")
+            for a in AXES),
+    doc="A batch of the true in-run (Gauss-Markov) sensor biases of a simulated drive (about 1 s),\n"
+        "at the truth table's times; the constant parts are in the true_sensor_errors metadata.")
 BATCH_TYPES = {t.name: t for t in (IMU_INCREMENT_BATCH, IMU_RATE_BATCH, GNSS_BATCH,
-                                   TEMPERATURE_BATCH, TRUTH_BATCH)}
+                                   TEMPERATURE_BATCH, TRUTH_BATCH, TRUTH_SENSOR_BATCH)}
 
 
 @dataclass(frozen=True)
@@ -186,6 +196,8 @@ _TRUTH_FIELDS = (
     _deg("lat_deg", "lat"), _deg("lon_deg", "lon"), _si("h_m", "h"),
     _si("vel_n_mps", "vel_n"), _si("vel_e_mps", "vel_e"), _si("vel_d_mps", "vel_d"),
     _deg("roll_deg", "roll"), _deg("pitch_deg", "pitch"), _deg("heading_deg", "heading"))
+_TRUTH_SENSOR_FIELDS = (tuple(_si(f"gyro_gm_{a}_rps", f"gyro_gm_{a}") for a in AXES)
+                        + tuple(_si(f"accel_gm_{a}_mps2", f"accel_gm_{a}") for a in AXES))
 _TEMPERATURE_FIELDS = (_si("temp_c", "temp_c"),)
 _IMU_INCREMENT_FIELDS = ((_si("dt_s", "dt"),) + tuple(_si(f"dtheta_{a}_rad", f"dtheta_{a}") for a in AXES)
                          + tuple(_si(f"dv_{a}_mps", f"dv_{a}") for a in AXES))
@@ -450,6 +462,9 @@ def write_recording(path, rec: Recording, *, overwrite: bool = False) -> Path:
         check_columns(rec.truth, TRUTH_COLUMNS, "truth", path)
         tables.append((TOPIC_TRUTH, TRUTH_BATCH, _table_t_ns(rec.truth, t0_ns, "truth"),
                        _columns_to_file(rec.truth, _TRUTH_FIELDS), SLOW_BATCH_S))
+        if all(c in rec.truth.columns for c in TRUTH_GM_COLUMNS):
+            tables.append((TOPIC_TRUTH_SENSOR, TRUTH_SENSOR_BATCH, _table_t_ns(rec.truth, t0_ns, "truth"),
+                           _columns_to_file(rec.truth, _TRUTH_SENSOR_FIELDS), SLOW_BATCH_S))
 
     statistics = inspect_recording(as_read)
     statistics["imu"].update(output=output, t_first_ns=int(imu_t_ns[0]) if len(imu_t_ns) else None,
@@ -833,14 +848,14 @@ def _decode(c: _Container, truth: bool) -> Recording:
     wanted = {imu_ch.id: imu_type}
     optional = [(TOPIC_GNSS, GNSS_BATCH), (TOPIC_TEMPERATURE, TEMPERATURE_BATCH)]
     if truth:
-        optional.append((TOPIC_TRUTH, TRUTH_BATCH))
+        optional += [(TOPIC_TRUTH, TRUTH_BATCH), (TOPIC_TRUTH_SENSOR, TRUTH_SENSOR_BATCH)]
     present = {}
     for topic, btype in optional:
         ch = c.channel(topic)
         if ch is not None:
             wanted[ch.id] = _channel_type(c, ch, (btype,))
             present[topic] = ch.id
-    known = {TOPIC_IMU, TOPIC_GNSS, TOPIC_TEMPERATURE, TOPIC_TRUTH}
+    known = {TOPIC_IMU, TOPIC_GNSS, TOPIC_TEMPERATURE, TOPIC_TRUTH, TOPIC_TRUTH_SENSOR}
     for ch in c.summary.channels.values():
         if ch.topic not in known:
             log.debug("%s: ignoring unknown channel %s", c.path, ch.topic)
@@ -851,11 +866,16 @@ def _decode(c: _Container, truth: bool) -> Recording:
     try:  # sample counts from the write-time statistics: capacity hints only
         counts = {k: int(v.get("count", 0)) for k, v in
                   json.loads(c.metadata.get("statistics", {}).get("json", "{}")).items() if isinstance(v, dict)}
-    except (ValueError, TypeError, AttributeError):
+    except (ValueError, TypeError, AttributeError, OverflowError):
         counts = {}
+    # a hint, never trusted for memory: a sample takes at least 8 bytes (its t_ns) before compression,
+    # so a count beyond the file's size is damage; the buffers grow when a file holds more
+    max_hint = len(c.data) // 8
+    counts = {k: min(max(v, 0), max_hint) for k, v in counts.items()}
     fields = _IMU_INCREMENT_FIELDS if imu_type is IMU_INCREMENT_BATCH else _IMU_RATE_FIELDS
     sinks = {imu_ch.id: _Sink(imu_type, counts.get("imu", 0), tuple(f.file for f in fields))}
-    table_name = {TOPIC_GNSS: "gnss", TOPIC_TEMPERATURE: "temperature", TOPIC_TRUTH: "truth"}
+    table_name = {TOPIC_GNSS: "gnss", TOPIC_TEMPERATURE: "temperature", TOPIC_TRUTH: "truth",
+                  TOPIC_TRUTH_SENSOR: "truth"}
     for topic, ch_id in present.items():
         sinks[ch_id] = _Sink(wanted[ch_id], counts.get(table_name[topic], 0))
     _collect_messages(c, sinks)
@@ -880,7 +900,14 @@ def _decode(c: _Container, truth: bool) -> Recording:
     else:
         gnss = gnss[list(GNSS_COLUMNS)]
         gnss.attrs["t0_ns"] = int(t0)
-    return Recording(imu=imu, gnss=gnss, meta=meta, truth=table(TOPIC_TRUTH, _TRUTH_FIELDS) if truth else None,
+    truth_table = table(TOPIC_TRUTH, _TRUTH_FIELDS) if truth else None
+    sensor_truth = table(TOPIC_TRUTH_SENSOR, _TRUTH_SENSOR_FIELDS) if truth else None
+    if truth_table is not None and sensor_truth is not None:
+        if len(sensor_truth) != len(truth_table) or np.any(sensor_truth.index.to_numpy() != truth_table.index.to_numpy()):
+            raise Bins500Error(f"{TOPIC_TRUTH_SENSOR} times differ from {TOPIC_TRUTH}", c.path)
+        for col in TRUTH_GM_COLUMNS:
+            truth_table[col] = sensor_truth[col].to_numpy()
+    return Recording(imu=imu, gnss=gnss, meta=meta, truth=truth_table,
                      temperature=table(TOPIC_TEMPERATURE, _TEMPERATURE_FIELDS))
 
 
