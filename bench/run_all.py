@@ -16,7 +16,7 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
 OUT = HERE / "out"
-ORDER = ["read", "prefilter", "strapdown", "forward", "smoother", "sweep", "identify"]
+ORDER = ["read", "prefilter", "strapdown", "pipeline", "forward", "smoother", "sweep", "identify"]
 
 
 def machine() -> str:

@@ -1,0 +1,85 @@
+"""Prefilter plus two-sample strapdown over one hour of 1 kHz data (issue 3 target: at most 3 s).
+
+Uses a simulated 1-hour demo drive at 1 kHz (BINS-500 sensor errors, faults), cached as
+``data/bench_demo_3600s_1000hz.mcap``.  Times the prefilter (predictive check, repair, calibration) and
+the compiled two-sample strapdown over the whole drive, after one warm-up call so numba's compile time
+is excluded.  Writes ``bench/out/pipeline.md`` and prints it.
+
+Usage: ``.venv/bin/python bench/bench_pipeline.py [--repeat N]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import time
+from datetime import datetime, timezone
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+OUT = ROOT / "bench" / "out"
+REC = ROOT / "data" / "bench_demo_3600s_1000hz.mcap"
+
+
+def machine() -> str:
+    cpu = next((line.split(":", 1)[1].strip() for line in Path("/proc/cpuinfo").read_text().splitlines()
+                if line.startswith("model name")), "unknown CPU")
+    return f"{os.cpu_count()} cores, {cpu}, Python {platform.python_version()}"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--repeat", type=int, default=3)
+    args = parser.parse_args()
+    from bins500_graph.calibration_file import calibration_from_dict
+    from bins500_graph.io.mcap_format import read_recording, write_recording
+    from bins500_graph.prefilter import prefilter
+    from bins500_graph.replay import truth_state_at
+    from bins500_graph.sim.simulate import simulate
+    from bins500_graph.strapdown import integrate
+
+    if not REC.exists():
+        write_recording(REC, simulate("demo", duration_s=3600.0, imu_rate_hz=1000.0, seed=0), overwrite=True)
+    rec = read_recording(REC)
+    cal = calibration_from_dict(rec.meta.factory_calibration)
+    t0 = float(rec.imu.index[0] - rec.imu["dt"].iloc[0])
+    nav0 = truth_state_at(rec.truth, t0)
+    warm = rec.imu.iloc[:20000]
+    integrate(prefilter(warm, cal, {}).imu, nav0, "two_sample", t_start=t0)  # compile / warm the caches
+    rows = []
+    for _ in range(args.repeat):
+        start = time.perf_counter()
+        pre = prefilter(rec.imu, cal, {}, rec.temperature)
+        mid = time.perf_counter()
+        integrate(pre.imu, nav0, "two_sample", t_start=t0)
+        end = time.perf_counter()
+        rows.append((mid - start, end - mid, end - start))
+    best = min(rows, key=lambda r: r[2])
+    n = len(rec.imu)
+    text = "\n".join([
+        "## Prefilter + two-sample strapdown, one hour at 1 kHz",
+        "",
+        f"Command: `.venv/bin/python bench/bench_pipeline.py --repeat {args.repeat}`; "
+        f"{datetime.now(timezone.utc):%Y-%m-%d %H:%M} UTC; {machine()}.",
+        f"Drive: simulated `demo`, {rec.duration_s:.0f} s, {n:,} IMU samples, BINS-500 sensor errors and faults "
+        f"({int(pre.stats['faults']['spike'])} spikes found and repaired).  Target: at most 3 s.",
+        "",
+        "| stage | wall time [s] (best of %d) |" % args.repeat,
+        "|---|---:|",
+        f"| prefilter (check, repair, calibration) | {best[0]:.2f} |",
+        f"| two-sample strapdown (`integrate`, with Euler-angle output table) | {best[1]:.2f} |",
+        f"| **total** | **{best[2]:.2f}** |",
+        "",
+        "All runs (prefilter, strapdown, total): " + "; ".join(f"{a:.2f}, {b:.2f}, {c:.2f}" for a, b, c in rows),
+        "",
+    ])
+    OUT.mkdir(exist_ok=True)
+    (OUT / "pipeline.md").write_text(text)
+    print(text)
+
+
+if __name__ == "__main__":
+    main()
