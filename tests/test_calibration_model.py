@@ -50,8 +50,11 @@ def test_stale_calibration_leaves_first_order_residual(rng):
     residual = factory.true_from_raw(raw, dt) - u
     expected = np.einsum("ij,kj->ki", true.error_matrix() - factory.error_matrix(), u) \
         + (true.bias - factory.bias) * dt[:, None]
-    # second-order terms are ~|E|^2 ~ 1e-8 relative
-    np.testing.assert_allclose(residual, expected, atol=5e-8 * np.abs(u).max())
+    # what is left over is second order: |E_factory| |E_true - E_factory| |u| (and likewise for the bias)
+    d_err = np.abs(true.error_matrix() - factory.error_matrix()).max()
+    second_order = 3.0 * np.abs(factory.error_matrix()).max() * (3 * d_err * np.abs(u).max() + 1e-4)
+    np.testing.assert_allclose(residual, expected, atol=second_order)
+    assert np.abs(residual - expected).max() < 1e-2 * np.abs(expected).max()
 
 
 def test_shapes_and_diagonal_are_enforced():
