@@ -1,0 +1,70 @@
+# GTSAM batch smoother (bins500_graph/smoother/): ECEF factor graph, Python-driven LM, marginals.
+# Defaults; the keys define the schema.  Units are in the keys; converted to SI once on load.
+keyframe_interval_s: 1.0             # regular keyframe spacing [s]
+keyframes_at_gnss: true              # also a keyframe at every used GNSS epoch (snapped to an IMU sample)
+compensate_rotation: true            # add 1/2 dtheta x dv to each velocity increment (DESIGN pitfall 1)
+noise:                               # null: take the value of the filter section (mirror the forward filter)
+  gyro_arw_deg_rth: null             # angle random walk [deg/sqrt(h)]
+  accel_vrw_mps_rth: null            # velocity random walk [(m/s)/sqrt(h)]
+  integration_sd_floor_rad: 1.0e-9   # added to the preintegrated rotation sigma (regularisation)
+  integration_sd_floor_m: 1.0e-7     # ... to the position sigma [m]
+  integration_sd_floor_mps: 1.0e-7   # ... to the velocity sigma [m/s]
+bias_model: near_constant            # near_constant (calibration drive), filter (the filter's
+                                     # drift_model), gauss_markov, random_walk (the keys below)
+bias:
+  gyro_drift_per_h: 0.0              # Gauss-Markov beta = 1/tau [1/h]; 0 = random walk
+  accel_drift_per_h: 0.0
+  gyro_diffusion_dph_per_rth: 0.002  # random-walk density / GM driving noise [(deg/h)/sqrt(h)]
+  accel_diffusion_mg_per_rth: 0.002  # [mg/sqrt(h)]
+  near_constant_gyro_dph_per_rth: 0.0002   # near_constant: tiny random walk [(deg/h)/sqrt(h)]
+  near_constant_accel_mg_per_rth: 0.0002   # [mg/sqrt(h)]
+prior:                               # used where the calibration file carries no sigma
+  gyro_bias_sd_dph: 0.2              # residual bias after the prefilter, first keyframe
+  accel_bias_sd_mg: 0.2
+  gyro_scale_sd_ppm: 100.0
+  accel_scale_sd_ppm: 200.0
+  gyro_misalign_sd_arcsec: 30.0
+  accel_misalign_sd_arcsec: 30.0
+  initial_att_sd_deg: 10.0           # weak prior on the first pose (gauge only)
+  initial_pos_sd_m: 100.0
+  initial_vel_sd_mps: 10.0
+calibration_states: scale_misalign   # none, scale, misalign, scale_misalign, custom
+calibration_custom: []               # custom: parameter names, e.g. [gyro_scale_z_ppm, gyro_misalign_xz_arcsec]
+gnss:
+  use_position: true
+  use_velocity: true
+  min_fix: 1                         # lowest fix code used
+  pos_sd_scale: 1.0                  # multiplies the receiver's sigma
+  vel_sd_scale: 1.0
+  pos_sd_floor_m: 0.005
+  vel_sd_floor_mps: 0.005
+  vel_sd_default_mps: 0.05           # where the receiver gives no velocity sigma
+  robust_kernel: huber               # huber, cauchy or none
+  robust_threshold: 3.0              # kernel threshold on the whitened residual
+  omega_window_s: 0.02               # increments averaged for omega_eb_b at an epoch [s]
+alignment:
+  fine_s: null                       # end of the stationary alignment from the start [s]; null = meta
+  zero_velocity: true                # zero-velocity factor at each keyframe of the standstill
+  zupt_sd_mps: 0.002
+  known_position: true               # known-position factor when the recording gives the point
+  alignment_point_sd_m: 0.05
+solver:
+  max_iterations: 30
+  lambda_initial: 1.0e-9             # DESIGN pitfall 3: small initial damping converges fastest
+  lambda_factor: 10.0
+  lambda_max: 1.0e10
+  relative_error_tol: 1.0e-6         # stop when the error falls by less than this fraction
+  absolute_error_tol: 1.0e-3         # ... or by less than this (0.5 chi-square units)
+  step_tol: 1.0e-10                  # stop when the scaled step norm falls below this
+covariance: true                     # marginal sigmas of trajectory, biases, calibration
+_schema:
+  keyframe_interval_s: {min: 0.0}
+  noise.gyro_arw_deg_rth: {type: float, nullable: true, min: 0.0}
+  noise.accel_vrw_mps_rth: {type: float, nullable: true, min: 0.0}
+  bias_model: {choices: [near_constant, filter, gauss_markov, random_walk]}
+  calibration_states: {choices: [none, scale, misalign, scale_misalign, custom]}
+  gnss.min_fix: {min: 0, max: 4}
+  gnss.robust_kernel: {choices: [huber, cauchy, none]}
+  gnss.robust_threshold: {min: 0.0}
+  alignment.fine_s: {type: float, nullable: true, min: 0.0}
+  solver.max_iterations: {min: 1}

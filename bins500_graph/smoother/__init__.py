@@ -1,0 +1,178 @@
+"""GTSAM batch smoother: Earth-correct preintegrated IMU factors, GNSS, bias and calibration states.
+
+After the drive, a factor graph that mirrors the forward filter refines the trajectory, the
+residual biases and a selection of scale-factor and misalignment corrections (the calibration
+variable).  The navigation frame is ECEF; the IMU factor carries the exact rotating-frame
+transition and the gravitational field at each interval's mid-point (DESIGN.md pitfall 1); the
+Levenberg-Marquardt iteration is driven from Python (pitfall 2) and the marginals come from a
+block-tridiagonal chain inverse of the information matrix (pitfall 3).  Derivations:
+``docs/smoother.md``.
+
+Public API: :func:`smooth` and :class:`~bins500_graph.smoother.result.SmoothedResult`.
+
+References
+----------
+Forster, C., Carlone, L., Dellaert, F., Scaramuzza, D. (2017). On-manifold preintegration for
+real-time visual-inertial odometry. IEEE Trans. Robotics 33(1), 1-21.
+Dellaert, F., Kaess, M. (2017). Factor graphs for robot perception. Foundations and Trends in
+Robotics 6(1-2), 1-139.
+Groves, P. D. (2013). Principles of GNSS, Inertial, and Multisensor Integrated Navigation Systems,
+2nd ed., chapters 5 and 14.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from typing import Any, Mapping
+
+import numpy as np
+import pandas as pd
+
+from bins500_graph.calibration import Calibration
+from bins500_graph.recording import Recording
+from bins500_graph.smoother.result import (BIAS_COLUMNS, BIAS_SD_COLUMNS, TRAJECTORY_COLUMNS,
+                                           TRAJECTORY_SD_COLUMNS, SmoothedResult)
+
+__all__ = ["smooth", "SmoothedResult"]
+
+log = logging.getLogger(__name__)
+
+
+def _euler_map(roll, pitch, heading):
+    """(k, 3, 3): maps Euler-angle rates [roll, pitch, heading] to the NED attitude-error vector."""
+    cp, sp = np.cos(pitch), np.sin(pitch)
+    ch, sh = np.cos(heading), np.sin(heading)
+    M = np.zeros(np.shape(roll) + (3, 3))
+    M[..., 0, 0], M[..., 1, 0], M[..., 2, 0] = ch * cp, sh * cp, -sp
+    M[..., 0, 1], M[..., 1, 1] = -sh, ch
+    M[..., 2, 2] = 1.0
+    return M
+
+
+def _whitened_residuals(factors, types, values) -> dict[str, np.ndarray]:
+    import gtsam
+
+    out: dict[str, list[np.ndarray]] = {}
+    for f, kind in zip(factors, types):
+        e = np.asarray(f.unwhitenedError(values), float)
+        nm = f.noiseModel()
+        base = nm.noise() if isinstance(nm, gtsam.noiseModel.Robust) else nm
+        out.setdefault(kind, []).append(np.asarray(base.whiten(e), float))
+    return {k: np.array(v) for k, v in out.items() if k != "prior"} | (
+        {"prior": np.concatenate(out["prior"])[:, None]} if "prior" in out else {})
+
+
+def smooth(rec: Recording, imu: pd.DataFrame, initial: pd.DataFrame, config: Mapping[str, Any] | None,
+           calibration: Calibration, *, gnss_mask: np.ndarray | None = None) -> SmoothedResult:
+    """Batch-smooth one drive.
+
+    Parameters
+    ----------
+    rec : Recording
+        GNSS fixes, lever arm (``meta.installation``), alignment cyclogram (``meta.alignment``).
+    imu : DataFrame
+        Prefiltered (calibrated) increments, index ``t_s``, ``IMU_COLUMNS`` (SI, body frame).
+    initial : DataFrame
+        Initial trajectory, index ``t_s``: ``lat, lon, h`` [rad, rad, m], ``vel_n, vel_e, vel_d``
+        [m/s], ``roll, pitch, heading`` [rad] (IMU origin and axes); optional residual biases
+        ``gyro_bias_x..z`` [rad/s], ``accel_bias_x..z`` [m/s^2].
+    config : dict
+        Full configuration (``{"smoother": ..., "filter": ...}``; the filter's noise and drift
+        model are mirrored where the smoother's keys are null) or the smoother section alone.
+    calibration : Calibration
+        The calibration the prefilter applied; its sigmas are the priors of the corrections.
+    gnss_mask : (n_gnss,) bool ndarray, optional
+        False removes a fix (outage protocol).
+
+    Returns
+    -------
+    SmoothedResult
+    """
+    from bins500_graph.smoother.covariance import ChainArrowSystem
+    from bins500_graph.smoother.graph import SmootherSettings, bias_key, build_graph, pose_key, vel_key
+    from bins500_graph.smoother.solver import KeyLayout, levenberg_marquardt, whitened_system
+    from bins500_graph.transform import R_en, R_to_rpy, ecef_to_lla
+
+    timing: dict[str, float] = {}
+    t0 = time.perf_counter()
+    settings = SmootherSettings.from_config(config)
+    sg = build_graph(rec, imu, initial, settings, calibration, gnss_mask=gnss_mask)
+    timing["build_s"] = time.perf_counter() - t0
+
+    t1 = time.perf_counter()
+    sol_cfg = settings.section["solver"]
+    sol = levenberg_marquardt(sg.graph, sg.values, chain=(sg.n_keyframes, settings.calib_state.size), **sol_cfg)
+    timing["solve_s"] = time.perf_counter() - t1
+    solver_ok = sol.iterations > 0 and sol.final_error < sol.initial_error
+    if not solver_ok:
+        log.warning("smoother: LM made %d accepted iterations (error %.6g -> %.6g)", sol.iterations,
+                    sol.initial_error, sol.final_error)
+    values = sol.values
+
+    N = sg.n_keyframes
+    cs = settings.calib_state
+    R_eb = np.array([values.atPose3(pose_key(k)).rotation().matrix() for k in range(N)])
+    p_e = np.array([values.atPose3(pose_key(k)).translation() for k in range(N)])
+    v_e = np.array([values.atVector(vel_key(k)) for k in range(N)])
+    bias = np.array([values.atConstantBias(bias_key(k)).vector() for k in range(N)])  # [acc; gyro]
+    calib = values.atVector(sg.calib_key) if sg.calib_key is not None else np.zeros(0)
+
+    lat, lon, h = ecef_to_lla(p_e)
+    R_ne = np.transpose(R_en(lat, lon), (0, 2, 1))
+    R_nb = np.einsum("kij,kjl->kil", R_ne, R_eb)
+    roll, pitch, heading = R_to_rpy(R_nb)
+    vel_n = np.einsum("kij,kj->ki", R_ne, v_e)
+
+    t2 = time.perf_counter()
+    sd_traj = np.full((N, 9), np.nan)
+    sd_bias = np.full((N, 6), np.nan)
+    cov_c = np.full((cs.size, cs.size), np.nan)
+    if settings.section["covariance"]:
+        layout = KeyLayout.from_values(values)
+        A, _ = whitened_system(sg.graph, values, layout)
+        marg = ChainArrowSystem(None, N, cs.size, jacobian=A).marginals()
+        Kc = marg.keyframe
+        cov_rot_n = np.einsum("kij,kjl,kml->kim", R_nb, Kc[:, 0:3, 0:3], R_nb)
+        Minv = np.linalg.inv(_euler_map(roll, pitch, heading))
+        cov_eul = np.einsum("kij,kjl,kml->kim", Minv, cov_rot_n, Minv)
+        cov_pos_n = np.einsum("kij,kjl,kml->kim", R_nb, Kc[:, 3:6, 3:6], R_nb)
+        cov_vel_n = np.einsum("kij,kjl,kml->kim", R_ne, Kc[:, 6:9, 6:9], R_ne)
+        sd_traj[:, 0:3] = np.sqrt(np.diagonal(cov_pos_n, axis1=1, axis2=2))
+        sd_traj[:, 3:6] = np.sqrt(np.diagonal(cov_vel_n, axis1=1, axis2=2))
+        sd_traj[:, 6:9] = np.sqrt(np.diagonal(cov_eul, axis1=1, axis2=2))
+        sd_b = np.sqrt(np.diagonal(Kc[:, 9:15, 9:15], axis1=1, axis2=2))  # [acc; gyro]
+        sd_bias = np.concatenate([sd_b[:, 3:6], sd_b[:, 0:3]], axis=1)
+        cov_c = marg.calibration
+    timing["covariance_s"] = time.perf_counter() - t2
+
+    index = pd.Index(sg.t_kf, name="t_s")
+    t0_ns = int(imu.attrs.get("t0_ns", rec.meta.t0_ns))
+    traj = pd.DataFrame(dict(zip(TRAJECTORY_COLUMNS, (lat, lon, h, vel_n[:, 0], vel_n[:, 1], vel_n[:, 2],
+                                                      roll, pitch, heading))), index=index)
+    for c, col in enumerate(TRAJECTORY_SD_COLUMNS):
+        traj[col] = sd_traj[:, c]
+    traj.attrs["t0_ns"] = t0_ns
+    bias_cols = np.concatenate([bias[:, 3:6], bias[:, 0:3]], axis=1)  # gyro first in the table
+    bias_df = pd.DataFrame(dict(zip(BIAS_COLUMNS, bias_cols.T)), index=index.copy())
+    for c, col in enumerate(BIAS_SD_COLUMNS):
+        bias_df[col] = sd_bias[:, c]
+    bias_df.attrs["t0_ns"] = t0_ns
+    sd_c = np.sqrt(np.diag(cov_c)) if cs.size else np.zeros(0)
+    prior_sd = np.asarray(sg.info["calibration_prior_sd_si"], float)
+    calib_df = pd.DataFrame({"estimate": calib * cs.to_human, "sd": sd_c * cs.to_human,
+                             "prior_sd": prior_sd * cs.to_human, "estimate_si": calib, "sd_si": sd_c},
+                            index=pd.Index(list(cs.names), name="parameter"))
+
+    resid = _whitened_residuals(sg.keepalive, sg.factor_types, values)
+    chi2 = {k: {"chi2": float(np.sum(v ** 2)), "n": int(v.size)} for k, v in resid.items()}
+    timing["total_s"] = time.perf_counter() - t0
+    info = dict(sg.info)
+    info.update({"timing": timing, "solver": {"initial_error": sol.initial_error, "final_error": sol.final_error,
+                                              "iterations": sol.iterations, "converged": sol.converged,
+                                              "reason": sol.reason, "ok": solver_ok},
+                 "chi2": chi2, "frame": "ecef", "gnss_times": {k: v.tolist() for k, v in sg.gnss_times.items()}})
+    log.info("smoother: %d keyframes, error %.6g -> %.6g in %d iterations, %.2f s", N, sol.initial_error,
+             sol.final_error, sol.iterations, timing["total_s"])
+    return SmoothedResult(trajectory=traj, bias=bias_df, calibration=calib_df, calibration_covariance=cov_c,
+                          residuals=resid, solver_log=pd.DataFrame(sol.log), info=info)

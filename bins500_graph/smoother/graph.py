@@ -1,0 +1,439 @@
+"""Build the smoother's factor graph from a recording, prefiltered increments and initial values.
+
+Variables (integer keys, so that gtsam's sorted key order is the chain order with the calibration
+last, which the solver and the marginals rely on): per keyframe ``k`` a ``Pose3`` ``R_eb, p_e``
+(key ``3k``), an ECEF velocity (``3k + 1``), a ``ConstantBias`` [acc; gyro] (``3k + 2``); one
+calibration vector for the drive (key ``3 N``) when calibration states are selected.
+
+Factors: the Earth-rotating IMU factor per interval, GNSS position and velocity (robust, lever
+arm), zero velocity and known position during the stationary alignment, the bias process between
+keyframes, priors on the first keyframe (gauge) and on the calibration (factory sigmas).
+
+References
+----------
+Forster, C. et al. (2017), IEEE Trans. Robotics 33(1) (the preintegrated IMU factor).
+Dellaert, F., Kaess, M. (2017). Factor graphs for robot perception. Foundations and Trends in
+Robotics 6(1-2), 1-139.
+Groves, P. D. (2013), chapters 5 and 14 (ECEF navigation equations, loosely coupled integration).
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+from typing import Any, Mapping
+
+import numpy as np
+import pandas as pd
+from scipy.spatial.transform import Rotation, Slerp
+
+import gtsam
+
+from bins500_graph.calibration import Calibration
+from bins500_graph.earth import OMEGA_IE, gravitation_n
+from bins500_graph.errors import Bins500Error
+from bins500_graph.recording import (DTHETA_COLUMNS, DV_COLUMNS, GNSS_POS_SD_COLUMNS, GNSS_VEL_SD_COLUMNS,
+                                     Recording, check_columns)
+from bins500_graph.smoother.calibration_state import CalibrationState
+from bins500_graph.smoother.factors.bias_factor import bias_process, make_bias_factor
+from bins500_graph.smoother.factors.calibration_prior import make_bias_prior, make_calibration_prior
+from bins500_graph.smoother.factors.gnss_position_factor import make_gnss_position_factor
+from bins500_graph.smoother.factors.gnss_velocity_factor import make_gnss_velocity_factor
+from bins500_graph.smoother.factors.imu_factor import ImuFactorData, make_imu_factor
+from bins500_graph.smoother.factors.zero_velocity_factor import (make_known_position_factor,
+                                                                 make_zero_velocity_factor)
+from bins500_graph.smoother.preintegration import preintegrate
+from bins500_graph.transform import R_en, ecef_to_lla, lla_to_ecef, rpy_to_R
+from bins500_graph.units import DEG_RTH_TO_RAD_RTS, DEG_TO_RAD, DPH_TO_RPS, MG_TO_MPS2, MPS_RTH_TO_MPS_RTS
+
+log = logging.getLogger(__name__)
+
+INITIAL_COLUMNS = ("lat", "lon", "h", "vel_n", "vel_e", "vel_d", "roll", "pitch", "heading")
+GYRO_BIAS_COLUMNS = ("gyro_bias_x", "gyro_bias_y", "gyro_bias_z")  # [rad/s]
+ACCEL_BIAS_COLUMNS = ("accel_bias_x", "accel_bias_y", "accel_bias_z")  # [m/s^2]
+KEYS_PER_KEYFRAME = 3
+RTH_TO_RTS = 1.0 / 60.0  # (unit)/sqrt(h) -> (unit)/sqrt(s)
+# factor types, the names of the whitened-residual tables
+FACTOR_TYPES = ("imu", "gnss_position", "gnss_velocity", "zero_velocity", "known_position", "bias",
+                "prior")
+
+
+def pose_key(k: int) -> int:
+    return KEYS_PER_KEYFRAME * int(k)
+
+
+def vel_key(k: int) -> int:
+    return KEYS_PER_KEYFRAME * int(k) + 1
+
+
+def bias_key(k: int) -> int:
+    return KEYS_PER_KEYFRAME * int(k) + 2
+
+
+# ------------------------------------------------------------------------------------------------
+# configuration
+
+
+@dataclass(frozen=True)
+class SmootherSettings:
+    """The smoother's configuration section in SI (see ``data/config/smoother.yaml``)."""
+
+    section: dict[str, Any]
+    keyframe_interval: float
+    gyro_arw: float  # [rad/sqrt(s)]
+    accel_vrw: float  # [(m/s)/sqrt(s)]
+    bias_tau: np.ndarray  # (6,) [s], [acc; gyro]; inf = random walk
+    bias_rw: np.ndarray  # (6,) density [unit/sqrt(s)] (random walk) or GM driving noise
+    calib_state: CalibrationState
+    prior: dict[str, float] = field(default_factory=dict)
+
+    @classmethod
+    def from_config(cls, config: Mapping[str, Any] | None) -> "SmootherSettings":
+        """From a full configuration (``{"smoother": ..., "filter": ...}``) or the section alone."""
+        from bins500_graph.config import section_names, validate_config
+
+        config = dict(config or {})
+        sections = set(section_names()) | {"provenance"}
+        if config and not set(config) <= sections:
+            config = {"smoother": config}  # the smoother section alone
+        cfg = validate_config(config, "smoother configuration")
+        s = cfg["smoother"]
+        flt = cfg.get("filter", {})
+        noise = s["noise"]
+        arw_dr = noise["gyro_arw_deg_rth"]
+        vrw = noise["accel_vrw_mps_rth"]
+        if arw_dr is None:
+            arw_dr = flt.get("noise", {}).get("gyro_arw_deg_rth", 0.003)
+        if vrw is None:
+            vrw = flt.get("noise", {}).get("accel_vrw_mps_rth", 0.003)
+        b = s["bias"]
+        model = s["bias_model"]
+        if model == "filter":
+            d = flt.get("drift_model", {})
+            scale = float(d.get("drift_model_scale", 1.0))
+            g_beta, a_beta = d.get("gyro_bias_drift_per_h", 0.0), d.get("accel_bias_drift_per_h", 0.0)
+            g_q = scale * d.get("gyro_bias_diffusion_dph_per_rth", b["gyro_diffusion_dph_per_rth"])
+            a_q = scale * d.get("accel_bias_diffusion_mg_per_rth", b["accel_diffusion_mg_per_rth"])
+        elif model == "near_constant":
+            g_beta = a_beta = 0.0
+            g_q, a_q = b["near_constant_gyro_dph_per_rth"], b["near_constant_accel_mg_per_rth"]
+        elif model == "random_walk":
+            g_beta = a_beta = 0.0
+            g_q, a_q = b["gyro_diffusion_dph_per_rth"], b["accel_diffusion_mg_per_rth"]
+        else:  # gauss_markov
+            g_beta, a_beta = b["gyro_drift_per_h"], b["accel_drift_per_h"]
+            g_q, a_q = b["gyro_diffusion_dph_per_rth"], b["accel_diffusion_mg_per_rth"]
+        tau = np.array([np.inf if a_beta <= 0 else 3600.0 / a_beta] * 3
+                       + [np.inf if g_beta <= 0 else 3600.0 / g_beta] * 3)
+        rw = np.array([a_q * MG_TO_MPS2 * RTH_TO_RTS] * 3 + [g_q * DPH_TO_RPS * RTH_TO_RTS] * 3)
+        p = s["prior"]
+        prior = {"gyro_bias": p["gyro_bias_sd_dph"] * DPH_TO_RPS, "accel_bias": p["accel_bias_sd_mg"] * MG_TO_MPS2,
+                 "gyro_scale_ppm": p["gyro_scale_sd_ppm"], "accel_scale_ppm": p["accel_scale_sd_ppm"],
+                 "gyro_misalign_arcsec": p["gyro_misalign_sd_arcsec"],
+                 "accel_misalign_arcsec": p["accel_misalign_sd_arcsec"],
+                 "att": p["initial_att_sd_deg"] * DEG_TO_RAD, "pos": p["initial_pos_sd_m"],
+                 "vel": p["initial_vel_sd_mps"]}
+        return cls(section=s, keyframe_interval=float(s["keyframe_interval_s"]),
+                   gyro_arw=float(arw_dr) * DEG_RTH_TO_RAD_RTS, accel_vrw=float(vrw) * MPS_RTH_TO_MPS_RTS,
+                   bias_tau=tau, bias_rw=rw,
+                   calib_state=CalibrationState.select(s["calibration_states"], s["calibration_custom"]),
+                   prior=prior)
+
+    def bias_phi_sd(self, T: float):
+        """``(phi, sd)`` (6,) of the bias process over ``T`` (GM: sd_ss from the driving noise)."""
+        # Gauss-Markov: steady-state sigma from the driving-noise density q: sd_ss^2 = q tau / 2
+        sd_ss = np.where(np.isfinite(self.bias_tau), self.bias_rw * np.sqrt(0.5 * np.where(
+            np.isfinite(self.bias_tau), self.bias_tau, 0.0)), 0.0)
+        return bias_process(T, self.bias_tau, sd_ss, self.bias_rw)
+
+
+# ------------------------------------------------------------------------------------------------
+# the built graph
+
+
+@dataclass
+class SmootherGraph:
+    """The graph, its initial values and what is needed to read the solution back.
+
+    Attributes
+    ----------
+    graph : gtsam.NonlinearFactorGraph
+    values : gtsam.Values  initial values
+    t_kf : (N,) ndarray  [s] keyframe times (IMU sample boundaries)
+    factor_types : list of str  type of each factor in graph order
+    calib_key : int or None
+    settings : SmootherSettings
+    info : dict  counts and choices
+    """
+
+    graph: gtsam.NonlinearFactorGraph
+    values: gtsam.Values
+    t_kf: np.ndarray
+    factor_types: list[str]
+    calib_key: int | None
+    settings: SmootherSettings
+    gnss_times: dict[str, np.ndarray]
+    info: dict[str, Any]
+    keepalive: list[Any] = field(default_factory=list)  # the factors, in graph order
+
+    @property
+    def n_keyframes(self) -> int:
+        return len(self.t_kf)
+
+
+def _imu_arrays(imu: pd.DataFrame):
+    check_columns(imu, ("dt",) + DTHETA_COLUMNS + DV_COLUMNS, "IMU")
+    t = imu.index.to_numpy(dtype=float)
+    dt = imu["dt"].to_numpy(dtype=float)
+    dth = imu[list(DTHETA_COLUMNS)].to_numpy(dtype=float)
+    dv = imu[list(DV_COLUMNS)].to_numpy(dtype=float)
+    if len(t) < 2:
+        raise Bins500Error("IMU table has fewer than two samples; nothing to smooth")
+    if not (np.all(np.isfinite(dth)) and np.all(np.isfinite(dv)) and np.all(dt > 0)):
+        raise Bins500Error("IMU table has non-finite increments or non-positive dt (run the prefilter first)")
+    return t, dt, dth, dv
+
+
+def _keyframe_indices(boundaries: np.ndarray, interval: float, extra_t: np.ndarray) -> np.ndarray:
+    """Boundary indices of the keyframes: regular spacing plus ``extra_t``, snapped, unique."""
+    t0, t1 = boundaries[0], boundaries[-1]
+    n_reg = int(np.floor((t1 - t0) / interval + 1e-9)) if interval > 0 else 0
+    want = np.concatenate([t0 + interval * np.arange(n_reg + 1), extra_t, [t1]])
+    want = want[(want >= t0) & (want <= t1)]
+    idx = np.searchsorted(boundaries, want)
+    idx = np.clip(idx, 1, len(boundaries) - 1)
+    # nearest boundary
+    left = boundaries[idx - 1]
+    right = boundaries[idx]
+    idx = np.where(np.abs(want - left) <= np.abs(right - want), idx - 1, idx)
+    return np.unique(idx)
+
+
+def _interp_initial(initial: pd.DataFrame, t_kf: np.ndarray):
+    """Initial (R_eb, p_e, v_e, bias[acc; gyro]) at the keyframe times (linear; slerp for attitude)."""
+    check_columns(initial, INITIAL_COLUMNS, "initial trajectory")
+    ti = initial.index.to_numpy(dtype=float)
+    if len(ti) < 2:
+        raise Bins500Error("initial trajectory has fewer than two rows")
+    tq = np.clip(t_kf, ti[0], ti[-1])
+    col = {c: np.interp(tq, ti, initial[c].to_numpy(dtype=float)) for c in INITIAL_COLUMNS if c != "heading"}
+    R_nb = rpy_to_R(initial["roll"].to_numpy(float), initial["pitch"].to_numpy(float),
+                    initial["heading"].to_numpy(float))
+    lat0, lon0 = initial["lat"].to_numpy(float), initial["lon"].to_numpy(float)
+    R_eb_src = np.einsum("kij,kjl->kil", R_en(lat0, lon0), R_nb)
+    slerp = Slerp(ti, Rotation.from_matrix(R_eb_src))
+    R_eb = slerp(tq).as_matrix()
+    p_e = lla_to_ecef(col["lat"], col["lon"], col["h"])
+    vel_n = np.stack([col["vel_n"], col["vel_e"], col["vel_d"]], axis=1)
+    v_e = np.einsum("kij,kj->ki", R_en(col["lat"], col["lon"]), vel_n)
+    bias = np.zeros((len(t_kf), 6))
+    for cols, sl in ((ACCEL_BIAS_COLUMNS, slice(0, 3)), (GYRO_BIAS_COLUMNS, slice(3, 6))):
+        if all(c in initial.columns for c in cols):
+            for a, c in enumerate(cols):
+                bias[:, sl.start + a] = np.interp(tq, ti, initial[c].to_numpy(dtype=float))
+    bias = np.nan_to_num(bias)
+    return R_eb, p_e, v_e, bias
+
+
+def gravitation_e(p_e: np.ndarray) -> np.ndarray:
+    """Gravitational vector (mass attraction only) [m/s^2] in ECEF at ECEF points (k, 3)."""
+    lat, lon, h = ecef_to_lla(p_e)
+    g_north, g_down = gravitation_n(lat, h)
+    g_n = np.stack([g_north, np.zeros_like(g_north), g_down], axis=-1)
+    return np.einsum("kij,kj->ki", R_en(lat, lon), g_n)
+
+
+def _robust(noise: gtsam.noiseModel.Base, kernel: str, threshold: float) -> gtsam.noiseModel.Base:
+    if kernel == "huber":
+        return gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Huber.Create(threshold), noise)
+    if kernel == "cauchy":
+        return gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Cauchy.Create(threshold), noise)
+    return noise
+
+
+def build_graph(rec: Recording, imu: pd.DataFrame, initial: pd.DataFrame, settings: SmootherSettings,
+                calibration: Calibration, *, gnss_mask: np.ndarray | None = None) -> SmootherGraph:
+    """The factor graph and initial values of one drive.
+
+    Parameters
+    ----------
+    rec : Recording  (GNSS, metadata: lever arm, alignment cyclogram)
+    imu : DataFrame  prefiltered (calibrated) increments, :data:`~bins500_graph.recording.IMU_COLUMNS`
+    initial : DataFrame  index ``t_s``; :data:`INITIAL_COLUMNS` (+ optional bias columns) [SI]
+    settings : SmootherSettings
+    calibration : Calibration  the one the prefilter applied (its sigmas are the priors)
+    gnss_mask : (n_gnss,) bool ndarray, optional  False = fix removed (outage protocol)
+    """
+    s = settings.section
+    t, dt, dth, dv = _imu_arrays(imu)
+    boundaries = np.concatenate([[t[0] - dt[0]], t])
+
+    # GNSS fixes in use
+    gnss = rec.gnss
+    g_cfg = s["gnss"]
+    use = np.ones(len(gnss), dtype=bool)
+    if gnss_mask is not None:
+        gnss_mask = np.asarray(gnss_mask, dtype=bool)
+        if gnss_mask.shape != (len(gnss),):
+            raise Bins500Error(f"gnss_mask has shape {gnss_mask.shape}, expected ({len(gnss)},)")
+        use &= gnss_mask
+    if len(gnss):
+        use &= gnss["fix"].to_numpy() >= g_cfg["min_fix"]
+        use &= np.all(np.isfinite(gnss[["lat", "lon", "h"]].to_numpy(float)), axis=1)
+        tg_all = gnss.index.to_numpy(float)
+        use &= (tg_all >= boundaries[0]) & (tg_all <= boundaries[-1])
+    gsel = gnss[use] if len(gnss) else gnss
+    t_gnss = gsel.index.to_numpy(float) if len(gsel) else np.zeros(0)
+
+    extra = t_gnss if s["keyframes_at_gnss"] else np.zeros(0)
+    kf_idx = _keyframe_indices(boundaries, settings.keyframe_interval, extra)
+    t_kf = boundaries[kf_idx]
+    n_kf = len(t_kf)
+    if n_kf < 2:
+        raise Bins500Error("fewer than two keyframes: recording too short for the smoother")
+
+    R_eb, p_e, v_e, bias0 = _interp_initial(initial, t_kf)
+    cs = settings.calib_state
+    pre = preintegrate(dt, dth, dv, kf_idx, cal_triad=cs.triad, cal_row=cs.row, cal_col=cs.col,
+                       gyro_arw_rad_rts=settings.gyro_arw, accel_vrw_mps_rts=settings.accel_vrw,
+                       compensate_rotation=s["compensate_rotation"])
+    g_mid = gravitation_e(0.5 * (p_e[:-1] + p_e[1:]))
+
+    graph = gtsam.NonlinearFactorGraph()
+    values = gtsam.Values()
+    types: list[str] = []
+    keep: list[Any] = []
+
+    def add(factor, kind):
+        graph.add(factor)
+        types.append(kind)
+        keep.append(factor)
+
+    for k in range(n_kf):
+        values.insert(pose_key(k), gtsam.Pose3(gtsam.Rot3(R_eb[k]), p_e[k]))
+        values.insert(vel_key(k), np.array(v_e[k]))
+        values.insert(bias_key(k), gtsam.imuBias.ConstantBias(bias0[k, 0:3], bias0[k, 3:6]))
+    calib_key = None
+    if cs.size:
+        calib_key = KEYS_PER_KEYFRAME * n_kf
+        values.insert(calib_key, np.zeros(cs.size))
+
+    # IMU factors (rotating-frame transition, calibration Jacobian)
+    nz = s["noise"]
+    floor = np.diag(np.r_[[nz["integration_sd_floor_rad"] ** 2] * 3, [nz["integration_sd_floor_m"] ** 2] * 3,
+                          [nz["integration_sd_floor_mps"] ** 2] * 3])
+    for q in range(n_kf - 1):
+        data = ImuFactorData(pre.delta_R[q], pre.delta_p[q], pre.delta_v[q], pre.jacobian[q], pre.dt[q],
+                             g_mid[q], cs.size)
+        keys = [pose_key(q), vel_key(q), pose_key(q + 1), vel_key(q + 1), bias_key(q)]
+        if calib_key is not None:
+            keys.append(calib_key)
+        add(make_imu_factor(keys, data, pre.covariance[q] + floor), "imu")
+
+    # bias process
+    for q in range(n_kf - 1):
+        phi, sd = settings.bias_phi_sd(float(pre.dt[q]))
+        add(make_bias_factor(bias_key(q), bias_key(q + 1), phi, np.maximum(sd, 1e-15)), "bias")
+
+    # priors: first keyframe (gauge), residual bias, calibration
+    pr = settings.prior
+    pose_sd = np.r_[[pr["att"]] * 3, [pr["pos"]] * 3]
+    add(gtsam.PriorFactorPose3(pose_key(0), gtsam.Pose3(gtsam.Rot3(R_eb[0]), p_e[0]),
+                               gtsam.noiseModel.Diagonal.Sigmas(pose_sd)), "prior")
+    add(gtsam.PriorFactorVector(vel_key(0), np.array(v_e[0]),
+                                gtsam.noiseModel.Isotropic.Sigma(3, pr["vel"])), "prior")
+    sd_g = np.array([calibration.sd.get(f"gyro_bias_{a}_dph", np.nan) for a in "xyz"]) * DPH_TO_RPS
+    sd_a = np.array([calibration.sd.get(f"accel_bias_{a}_mg", np.nan) for a in "xyz"]) * MG_TO_MPS2
+    sd_g = np.where(np.isfinite(sd_g) & (sd_g > 0), sd_g, pr["gyro_bias"])
+    sd_a = np.where(np.isfinite(sd_a) & (sd_a > 0), sd_a, pr["accel_bias"])
+    add(make_bias_prior(bias_key(0), sd_a, sd_g), "prior")
+    calib_prior_sd = np.zeros(0)
+    if calib_key is not None:
+        sd_c = cs.prior_sigmas(calibration, pr)
+        calib_prior_sd = sd_c
+        add(make_calibration_prior(calib_key, sd_c), "prior")
+
+    # GNSS
+    lever = np.asarray(rec.meta.installation.lever_imu_to_ant_b, float)
+    n_pos = n_vel = 0
+    gnss_pos_t: list[float] = []
+    gnss_vel_t: list[float] = []
+    if len(gsel):
+        lat_g, lon_g, h_g = (gsel[c].to_numpy(float) for c in ("lat", "lon", "h"))
+        pos_g = lla_to_ecef(lat_g, lon_g, h_g)
+        Rg = R_en(lat_g, lon_g)
+        sd_p = gsel[list(GNSS_POS_SD_COLUMNS)].to_numpy(float) * g_cfg["pos_sd_scale"]
+        sd_p = np.where(np.isfinite(sd_p), np.maximum(sd_p, g_cfg["pos_sd_floor_m"]), 1.0)
+        vel_gn = gsel[["vel_n", "vel_e", "vel_d"]].to_numpy(float)
+        sd_v = gsel[list(GNSS_VEL_SD_COLUMNS)].to_numpy(float) * g_cfg["vel_sd_scale"]
+        sd_v = np.where(np.isfinite(sd_v), np.maximum(sd_v, g_cfg["vel_sd_floor_mps"]), g_cfg["vel_sd_default_mps"])
+        # nearest keyframe to each epoch
+        nxt = np.clip(np.searchsorted(t_kf, t_gnss), 0, n_kf - 1)
+        prev = np.clip(nxt - 1, 0, n_kf - 1)
+        kf_of = np.where(np.abs(t_kf[prev] - t_gnss) < np.abs(t_kf[nxt] - t_gnss), prev, nxt)
+        half_w = max(1, int(round(0.5 * g_cfg["omega_window_s"] / np.median(dt))))
+        cum_th = np.concatenate([np.zeros((1, 3)), np.cumsum(dth, axis=0)])
+        cum_dt = np.concatenate([[0.0], np.cumsum(dt)])
+        for e in range(len(gsel)):
+            k = int(kf_of[e])
+            off = float(t_gnss[e] - t_kf[k])
+            if abs(off) > 0.5 * settings.keyframe_interval + 1e-9 and not s["keyframes_at_gnss"]:
+                continue
+            if g_cfg["use_position"]:
+                cov = Rg[e] @ np.diag(sd_p[e] ** 2) @ Rg[e].T
+                noise = _robust(gtsam.noiseModel.Gaussian.Covariance(cov), g_cfg["robust_kernel"],
+                                g_cfg["robust_threshold"])
+                # the epoch is snapped to the keyframe: move the fix by the initial velocity
+                meas = pos_g[e] - v_e[k] * off
+                add(make_gnss_position_factor(pose_key(k), meas, lever, noise), "gnss_position")
+                gnss_pos_t.append(t_gnss[e])
+                n_pos += 1
+            if g_cfg["use_velocity"] and np.all(np.isfinite(vel_gn[e])):
+                b = int(kf_idx[k])
+                lo, hi = max(0, b - half_w), min(len(dt), b + half_w)
+                omega_ib_b = (cum_th[hi] - cum_th[lo]) / (cum_dt[hi] - cum_dt[lo])
+                omega_eb_b = omega_ib_b - R_eb[k].T @ np.array([0.0, 0.0, OMEGA_IE])
+                cov = Rg[e] @ np.diag(sd_v[e] ** 2) @ Rg[e].T
+                noise = _robust(gtsam.noiseModel.Gaussian.Covariance(cov), g_cfg["robust_kernel"],
+                                g_cfg["robust_threshold"])
+                add(make_gnss_velocity_factor(pose_key(k), vel_key(k), Rg[e] @ vel_gn[e], lever, omega_eb_b,
+                                              noise), "gnss_velocity")
+                gnss_vel_t.append(t_gnss[e])
+                n_vel += 1
+
+    # stationary alignment: zero velocity, known position
+    al = s["alignment"]
+    meta_al = rec.meta.alignment or {}
+    fine_s = al["fine_s"] if al["fine_s"] is not None else meta_al.get("fine_s")
+    n_zupt = 0
+    known = False
+    if fine_s is not None and fine_s > 0:
+        t_fine_end = boundaries[0] + float(fine_s)
+        stat = np.flatnonzero(t_kf <= t_fine_end + 1e-9)
+        if al["zero_velocity"]:
+            for k in stat:
+                add(make_zero_velocity_factor(vel_key(k), al["zupt_sd_mps"]), "zero_velocity")
+                n_zupt += 1
+        point = meta_al.get("point", meta_al)
+        if al["known_position"] and len(stat):
+            for keys_, scale in ((("lat", "lon", "h"), 1.0), (("lat_deg", "lon_deg", "h_m"), DEG_TO_RAD)):
+                if all(point.get(kk) is not None for kk in keys_):
+                    p_known = lla_to_ecef(float(point[keys_[0]]) * scale, float(point[keys_[1]]) * scale,
+                                          float(point[keys_[2]]))
+                    for k in stat:
+                        add(make_known_position_factor(pose_key(k), p_known, al["alignment_point_sd_m"]),
+                            "known_position")
+                    known = True
+                    break
+
+    info = {"n_keyframes": n_kf, "n_imu_samples": len(t), "n_gnss_position": n_pos, "n_gnss_velocity": n_vel,
+            "n_zero_velocity": n_zupt, "known_position": known, "n_factors": graph.size(),
+            "calibration_parameters": list(cs.names), "keyframe_interval_s": settings.keyframe_interval,
+            "gyro_arw_rad_rts": settings.gyro_arw, "accel_vrw_mps_rts": settings.accel_vrw,
+            "bias_model": s["bias_model"], "calibration_prior_sd_si": calib_prior_sd.tolist()}
+    log.info("smoother graph: %d keyframes, %d factors, %d GNSS positions, %d velocities, %d calibration states",
+             n_kf, graph.size(), n_pos, n_vel, cs.size)
+    return SmootherGraph(graph=graph, values=values, t_kf=t_kf, factor_types=types, calib_key=calib_key,
+                         settings=settings, gnss_times={"gnss_position": np.array(gnss_pos_t),
+                                                        "gnss_velocity": np.array(gnss_vel_t)},
+                         info=info, keepalive=keep)
