@@ -93,6 +93,10 @@ def run(recording: Path, config: Path | None, calib: Path | None, model: str, no
             raise Bins500Error("--no-gnss needs --init truth (without GNSS there is nothing to align to)")
         with timer("forward"):
             result = run_forward(rec, cfg, cal, gnss_mask=mask, init=init)
+        stage_s = result.info.get("timing_s", {})
+        if "prefilter" in stage_s:  # the filter's own split of its wall time
+            timer.timing_s["prefilter"] = stage_s["prefilter"]
+            timer.timing_s["forward"] -= stage_s["prefilter"]
         out.mkdir(parents=True, exist_ok=True)
         result.save(out)
         metrics = forward_metrics(result, rec)

@@ -1,0 +1,80 @@
+# Forward filter (bins500_graph/filter/): alignment, robust error-state Kalman filter, outputs.
+# Defaults; the keys define the schema.  Units are in the keys; converted to SI once on load.
+state_set: scale_misalign27          # nav15, scale21, scale_misalign27, misalign27, scale_zmisalign29, full33
+                                     # (bins500_graph/filter/state.py)
+output_rate_hz: 10.0                 # trajectory output rate [Hz] (also written at GNSS epochs)
+covariance_rate_hz: 10.0             # covariance propagation rate [Hz] (plus each measurement epoch)
+alignment:
+  coarse_s: null                     # end of coarse alignment from the start [s]; null = recording meta
+  fine_s: null                       # end of fine alignment from the start [s]; null = recording meta
+  min_static_fine_s: 60.0            # shorter standstill than this: in-motion alignment
+  min_levelling_s: 1.0               # shortest standstill used for levelling [s]
+  standstill_speed_mps: 0.3          # GNSS speed below this counts as standing still [m/s]
+  fine_update_interval_s: 1.0        # zero-velocity / known-position / Earth-rate update step [s]
+  zupt_sd_mps: 0.002                 # zero-velocity observation sigma [m/s]
+  alignment_point_sd_m: 0.05         # known-position observation sigma [m]
+  earth_rate_observation: true       # the paper's observation (1)
+  earth_rate_noise_scale: 1.0        # its sigma = scale * gyro ARW * sqrt(step)
+  in_motion_min_speed_mps: 5.0       # heading from GNSS velocity once faster than this [m/s]
+  in_motion_heading_sd_deg: 2.0      # heading sigma at in-motion initialisation (sideslip, noise)
+  in_motion_level_sd_deg: 0.5        # tilt sigma after levelling on a short standstill
+  no_standstill_level_sd_deg: 3.0
+  standstill_gyro_bias: true         # in-motion: gyro bias = standstill mean rate when the prior sigma
+                                     # exceeds 10 x Earth rate (MEMS), sigma = Earth rate    # tilt sigma when there is no standstill at all (assumed level)
+  coarse_att_sd_floor_deg: 0.01      # lower bound of the coarse-alignment attitude sigma
+noise:
+  gyro_arw_deg_rth: 0.004            # angle random walk [deg/sqrt(h)] (BINS-500 class FOG)
+  accel_vrw_mps_rth: 0.01            # velocity random walk [(m/s)/sqrt(h)] (about 17 ug/rtHz)
+drift_model:
+  drift_model_scale: 1.0             # multiplies every drift and diffusion coefficient (sweeps)
+  gyro_bias_drift_per_h: 0.0         # Gauss-Markov coefficient beta = 1/tau [1/h]; 0 = random walk
+  gyro_bias_diffusion_dph_per_rth: 0.02     # driving-noise density sqrt(q) [(deg/h)/sqrt(h)]
+                                     # (0.02 = sqrt(2 sigma^2 / tau) of 0.01 deg/h, 1800 s)
+  accel_bias_drift_per_h: 0.0        # [1/h]
+  accel_bias_diffusion_mg_per_rth: 0.015    # [mg/sqrt(h)] (0.005 mg, 900 s)
+  scale_diffusion_ppm_per_rth: 0.0   # scale-factor random walk [ppm/sqrt(h)] (both triads)
+  misalign_diffusion_arcsec_per_rth: 0.0    # misalignment random walk [arcsec/sqrt(h)]
+prior:                               # residual sensor errors at start, 1-sigma (after the calibration applied)
+  use_calibration_sd: false          # true: take the calibration file's sigmas where it has them
+                                     # (the demo unit's factory file states 100 ppm gyro scale sigma, but
+                                     # the simulator's residuals reach 300 ppm: the defaults below cover them)
+  gyro_bias_sd_dph: 0.21             # defaults: the RMS of the bins500 simulator preset's residuals
+  accel_bias_sd_mg: 0.11             # (uniform magnitudes in [lo, hi]: sqrt((lo^2 + lo hi + hi^2) / 3))
+  gyro_scale_sd_ppm: 220.0
+  accel_scale_sd_ppm: 110.0
+  gyro_misalign_sd_arcsec: 38.0
+  accel_misalign_sd_arcsec: 38.0
+init_truth:                          # init = truth: sigma of the initial navigation state
+  pos_sd_m: 0.01
+  vel_sd_mps: 0.005
+  att_sd_deg: 0.005
+gnss:
+  use_position: true
+  use_velocity: true
+  min_fix: 1                         # lowest fix code used (1 single, 2 dgnss, 3 rtk float, 4 fixed)
+  pos_sd_scale: 1.0                  # multiplies the receiver's position sigma
+  vel_sd_scale: 1.0
+  pos_sd_floor_m: 0.005
+  vel_sd_floor_mps: 0.005
+  vel_sd_default_mps: 0.05           # where the receiver gives no velocity sigma
+  max_gap_s: 2.5                     # longer without a used GNSS update: mode ins_autonomous
+robust:
+  enabled: true
+  gate_inflate_prob: 0.999           # chi-square quantile above which R is inflated by NIS/gate
+  gate_reject_prob: 0.999999         # chi-square quantile above which the update is rejected
+  max_consecutive_rejections: 10     # then accept with inflation (divergence, not an outlier)
+  monitor_window: 60                 # updates in the NIS running mean
+  monitor_threshold: 5.0             # running mean NIS/dof above this inflates the nav covariance
+  pos_sd_max_m: 1.0e+5                # covariance bounds (divergence guard)
+  vel_sd_max_mps: 1000.0
+  att_sd_max_deg: 30.0
+  sd_min_fraction: 1.0e-6            # lower bound of each sigma as a fraction of its initial value
+_schema:
+  state_set: {choices: [nav15, scale21, scale_misalign27, misalign27, scale_zmisalign29, full33]}
+  output_rate_hz: {min: 0.0}
+  covariance_rate_hz: {min: 0.0}
+  alignment.coarse_s: {type: float, nullable: true, min: 0.0}
+  alignment.fine_s: {type: float, nullable: true, min: 0.0}
+  gnss.min_fix: {min: 0, max: 4}
+  robust.gate_inflate_prob: {min: 0.0, max: 1.0}
+  robust.gate_reject_prob: {min: 0.0, max: 1.0}

@@ -1,0 +1,197 @@
+"""Initial alignment: coarse (analytic levelling and gyrocompassing), fine (Kalman observations
+at standstill) and in-motion (heading from GNSS velocity).
+
+Coarse alignment (the cyclogram's first phase, 0-100 s of the demo drive)
+    TRIAD on the mean specific force and angular rate (:func:`triad`), equivalent to levelling from the
+    mean specific force ``f_b = R_nb^T (0, 0, -g)``:
+    ``roll = atan2(-f_y, -f_z)``, ``pitch = atan2(f_x, sqrt(f_y^2 + f_z^2))``; gyrocompassing from
+    the mean angular rate levelled by that tilt, ``omega_l = (Omega cos L cos psi,
+    -Omega cos L sin psi, -Omega sin L)``: ``heading = atan2(-omega_l_y, omega_l_x)``.  Theory
+    (Titterton section 10.3; Groves 14.4.2): tilt error ``~ b_a / g``, heading error
+    ``~ eps_E / (Omega cos L)`` (east gyro drift) plus ``tan L`` times the east tilt error and the
+    angle-random-walk term ``ARW / sqrt(T) / (Omega cos L)``.
+
+Fine alignment (100-600 s)
+    The filter of :mod:`bins500_graph.filter.forward` runs at standstill with three observations of
+    the paper: zero velocity (3), the known alignment-point position (2), and the Earth-rate
+    observation (1), ``z = C0^T int(omega) dt - [0, 0, Omega dt]``.  In the local-level frame this
+    is ``z = sum_k R_nb dtheta_k - omega_ie_n T = [omega_ie_n T x] phi + R_nb T bg + noise``
+    (:func:`earth_rate_observation`); its east component carries the heading error.
+
+In-motion alignment (drives that stand still only briefly)
+    Tilt from a short standstill (>= ``min_levelling_s``) or, without one, assumed level with a
+    large sigma; the strapdown then runs with a provisional heading, and once the GNSS speed exceeds
+    ``in_motion_min_speed_mps`` the heading is *re-initialised* from the GNSS course over ground
+    (the vehicle's forward axis through the mounting ``R_vb``, no sideslip), position and velocity
+    from GNSS, and the filter starts with the heading sigma of that measurement.  This is the
+    "re-initialisation once heading is observable" strategy: the phi-model filter only ever sees
+    a small heading error.
+
+References
+----------
+Titterton, D., Weston, J. (2004). Strapdown Inertial Navigation Technology, 2nd ed., ch. 10.
+Shuster, M. D., Oh, S. D. (1981). Three-axis attitude determination from vector observations.
+J. Guidance and Control 4(1), 70-77 (the TRIAD construction of the analytic coarse alignment).
+Groves, P. D. (2013), section 14.4 (initialisation and alignment), 5.6.
+Chernodarov et al., the BINS-500 paper, observations (1)-(3).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from bins500_graph.earth import OMEGA_IE, earth_rate_n, gravity_normal
+from bins500_graph.errors import Bins500Error
+from bins500_graph.transform import R_to_rpy, rpy_to_R, skew
+
+
+@dataclass(frozen=True)
+class CoarseAlignment:
+    """Result of analytic coarse alignment: attitude [rad] and its theoretical 1-sigma [rad]."""
+
+    roll: float
+    pitch: float
+    heading: float
+    sd_roll: float
+    sd_pitch: float
+    sd_heading: float
+    t_start_s: float
+    t_end_s: float
+    omega_b: np.ndarray  # mean angular rate [rad/s] (3,)
+    f_b: np.ndarray  # mean specific force [m/s^2] (3,)
+
+    @property
+    def R_nb(self) -> np.ndarray:
+        """Attitude matrix (3, 3)."""
+        return rpy_to_R(self.roll, self.pitch, self.heading)
+
+
+def level(f_b: np.ndarray) -> tuple[float, float]:
+    """Roll and pitch [rad] from a mean specific force ``f_b`` [m/s^2] (3,) at rest."""
+    f_x, f_y, f_z = np.asarray(f_b, float)
+    return float(np.arctan2(-f_y, -f_z)), float(np.arctan2(f_x, np.hypot(f_y, f_z)))
+
+
+def gyrocompass(omega_b: np.ndarray, roll: float, pitch: float) -> float:
+    """Heading [rad] from a mean angular rate ``omega_b`` [rad/s] (3,) and the tilt."""
+    R_lev = rpy_to_R(roll, pitch, 0.0)
+    omega_l = R_lev @ np.asarray(omega_b, float)
+    return float(np.arctan2(-omega_l[1], omega_l[0]))
+
+
+def triad(f_b: np.ndarray, omega_b: np.ndarray, f_n: np.ndarray, omega_n: np.ndarray) -> np.ndarray:
+    """``R_nb`` from the specific force and Earth rate seen in ``b`` and known in ``n`` (TRIAD).
+
+    The specific force is trusted fully (levelling, plumb-line north component of gravity included),
+    the angular rate only for the rotation about it (gyrocompassing): Shuster and Oh (1981).
+    """
+    def frame(u, w):
+        a = u / np.linalg.norm(u)
+        b = np.cross(u, w)
+        b = b / np.linalg.norm(b)
+        return np.column_stack([a, b, np.cross(a, b)])
+
+    return frame(np.asarray(f_n, float), np.asarray(omega_n, float)) @ frame(
+        np.asarray(f_b, float), np.asarray(omega_b, float)).T
+
+
+def coarse_alignment(dtheta: np.ndarray, dv: np.ndarray, dt: np.ndarray, lat: float, h: float, *,
+                     gyro_bias_sd: float, accel_bias_sd: float, gyro_arw: float, accel_vrw: float,
+                     t_start_s: float = 0.0, t_end_s: float | None = None) -> CoarseAlignment:
+    """Levelling and gyrocompassing over a standstill.
+
+    Parameters
+    ----------
+    dtheta, dv : (k, 3) ndarray  calibrated increments [rad], [m/s] in ``b``
+    dt : (k,) ndarray [s]
+    lat, h : float  position of the alignment point [rad], [m]
+    gyro_bias_sd : float  residual gyro drift sigma [rad/s] (per axis; the east one matters)
+    accel_bias_sd : float  residual accelerometer bias sigma [m/s^2]
+    gyro_arw, accel_vrw : float  noise densities [rad/sqrt(s)], [(m/s)/sqrt(s)]
+
+    Returns
+    -------
+    CoarseAlignment  with the theoretical sigma of each angle.
+    """
+    T = float(np.sum(dt))
+    if len(dt) < 2 or T <= 0:
+        raise Bins500Error("coarse alignment needs a standstill of at least two IMU samples")
+    omega_b = np.sum(dtheta, axis=0) / T
+    f_b = np.sum(dv, axis=0) / T
+    g_north, g_down = gravity_normal(lat, h)
+    R_nb = triad(f_b, omega_b, np.array([-g_north, 0.0, -g_down]), np.array(earth_rate_n(lat), float))
+    roll, pitch, heading = (float(v) for v in R_to_rpy(R_nb))
+    sd_level = float(np.hypot(accel_bias_sd, accel_vrw / np.sqrt(T)) / g_down)
+    omega_h = OMEGA_IE * np.cos(lat)
+    sd_heading = float(np.sqrt((gyro_bias_sd / omega_h) ** 2 + (gyro_arw / np.sqrt(T) / omega_h) ** 2
+                               + (np.tan(lat) * sd_level) ** 2))
+    return CoarseAlignment(roll, pitch, heading, sd_level, sd_level, sd_heading, float(t_start_s),
+                           float(t_start_s + T if t_end_s is None else t_end_s), omega_b, f_b)
+
+
+def coarse_att_sd_n(ca: CoarseAlignment) -> np.ndarray:
+    """Sigma of the phi attitude error (north, east, down) [rad] implied by a coarse alignment."""
+    return np.array([ca.sd_roll, ca.sd_pitch, ca.sd_heading])
+
+
+def earth_rate_observation(dtheta_n_sum: np.ndarray, T: float, lat: float, R_nb: np.ndarray,
+                           n_states: int, att: slice, bg: slice, arw: float, noise_scale: float = 1.0):
+    """The paper's observation (1) in the local-level frame.
+
+    Parameters
+    ----------
+    dtheta_n_sum : (3,) ndarray [rad]  ``sum_k R_nb,k dtheta_k`` over the step
+    T : float  step length [s]
+    lat : float [rad];  R_nb : (3, 3);  n_states : int;  att, bg : slices of the state layout
+    arw : float  gyro angle random walk [rad/sqrt(s)]
+
+    Returns
+    -------
+    z (3,), H (3, n), R (3, 3)
+    """
+    w_ie_n = OMEGA_IE * np.array([np.cos(lat), 0.0, -np.sin(lat)])
+    z = np.asarray(dtheta_n_sum, float) - w_ie_n * T
+    H = np.zeros((3, n_states))
+    H[:, att] = skew(w_ie_n * T)
+    H[:, bg] = R_nb * T
+    R = np.eye(3) * (noise_scale * arw) ** 2 * T
+    return z, H, R
+
+
+def standstill_end(dtheta: np.ndarray, dv: np.ndarray, dt: np.ndarray, window_s: float = 0.5,
+                   k_sigma: float = 6.0, min_rate: float = 2e-4, min_accel: float = 0.02) -> int:
+    """Index of the first IMU sample after the initial standstill (0 when there is none).
+
+    The mean angular rate and specific force of consecutive ``window_s`` windows are compared with
+    those of the first window; the standstill ends at the first window that departs by more than
+    ``k_sigma`` times the window-mean noise (estimated from the first window's spread) or the floors
+    ``min_rate`` [rad/s] and ``min_accel`` [m/s^2].
+    """
+    n_win = max(int(round(window_s / float(np.median(dt)))), 4)
+    n_blocks = len(dt) // n_win
+    if n_blocks < 2:
+        return 0
+    rate = (dtheta[:n_blocks * n_win] / dt[:n_blocks * n_win, None]).reshape(n_blocks, n_win, 3)
+    force = (dv[:n_blocks * n_win] / dt[:n_blocks * n_win, None]).reshape(n_blocks, n_win, 3)
+    rate_mean, force_mean = rate.mean(axis=1), force.mean(axis=1)
+    tol_rate = np.maximum(k_sigma * rate[0].std(axis=0) / np.sqrt(n_win), min_rate)
+    tol_force = np.maximum(k_sigma * force[0].std(axis=0) / np.sqrt(n_win), min_accel)
+    moved = np.any(np.abs(rate_mean - rate_mean[0]) > tol_rate, axis=1) | \
+        np.any(np.abs(force_mean - force_mean[0]) > tol_force, axis=1)
+    first = np.flatnonzero(moved)
+    if len(first) == 0:
+        return n_blocks * n_win
+    return int(first[0] * n_win) if first[0] > 0 else 0
+
+
+def heading_from_course(vel_n: np.ndarray, roll: float, pitch: float, R_vb: np.ndarray) -> float:
+    """IMU heading [rad] whose vehicle forward axis points along the horizontal GNSS velocity.
+
+    ``vel_n`` (3,) [m/s]; ``R_vb`` (3, 3) IMU-to-vehicle mounting.  Assumes no sideslip.
+    """
+    course = float(np.arctan2(vel_n[1], vel_n[0]))
+    x_v_b = np.asarray(R_vb, float).T @ np.array([1.0, 0.0, 0.0])
+    u = rpy_to_R(roll, pitch, 0.0) @ x_v_b
+    return float(course - np.arctan2(u[1], u[0]))

@@ -1,0 +1,73 @@
+"""Outage protocol: windows, masks, the metric, and the ``evaluate`` command on a recording written to an
+MCAP file in the fixture (its summary.json parsed)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from bins500_graph.outage import (gnss_mask, max_error_per_window, outage_windows, rms, windows_with_gnss)
+
+
+def test_windows_cover_pattern_and_shift():
+    w = outage_windows(600.0, 1500.0, 60.0, 180.0)
+    assert w[0] == (720.0, 780.0)
+    assert all(b - a == 60.0 for a, b in w)
+    assert np.allclose(np.diff([a for a, _ in w]), 180.0)
+    assert w[-1][1] <= 1500.0
+    shifted = outage_windows(600.0, 1500.0, 60.0, 180.0, shift_s=60.0)
+    assert shifted[0][0] == 780.0
+    with pytest.raises(ValueError):
+        outage_windows(0.0, 100.0, 60.0, 30.0)
+
+
+def test_mask_metric_and_rms():
+    t = np.arange(0.0, 100.0, 1.0)
+    mask = gnss_mask(t, [(10.0, 20.0), (50.0, 55.0)])
+    assert not mask[11] and not mask[20] and mask[10] and mask[21] and not mask[55]
+    assert mask.sum() == len(t) - 15
+    err = np.where(t > 50, t - 50.0, 0.0)
+    m = max_error_per_window(t, err, [(50.0, 55.0), (200.0, 210.0)])
+    assert m[0] == 5.0 and np.isnan(m[1])
+    assert rms([3.0, 4.0, np.nan]) == pytest.approx(np.sqrt(12.5))
+
+
+def test_windows_merging_with_natural_gaps_are_skipped():
+    t = np.arange(0.0, 400.0, 1.0)
+    usable = ~((t > 100.0) & (t <= 140.0))  # the drive's own outage
+    kept, skipped = windows_with_gnss([(120.0, 180.0), (250.0, 310.0)], t, usable)
+    assert kept == [(250.0, 310.0)] and skipped == [(120.0, 180.0)]
+
+
+def test_evaluate_command_writes_summary(tmp_path):
+    from bins500_graph.commands import evaluate as evaluate_command
+    from bins500_graph.io.mcap_format import write_recording
+    from bins500_graph.sim.simulate import simulate
+
+    rec = simulate("figure8", duration_s=900.0, align_s=120.0, imu_rate_hz=100.0, seed=4)
+    path = write_recording(tmp_path / "drive.mcap", rec)
+    out = tmp_path / "run"
+    evaluate_command.run(recording=path, calib=None, config=None, model="phi", outage=30.0, period=90.0,
+                         out=out, json_out=False)
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["reference"] == "truth"
+    assert set(summary["forward"]) >= {"pos_rms_h_m", "vel_rms_h_mps", "heading_rms_deg", "outage"}
+    assert summary["smoothed"] is None
+    assert 0.0 < summary["forward"]["outage"]["30"] < 5.0
+    assert set(summary["timing_s"]) >= {"read", "prefilter", "forward", "smoother", "total"}
+    assert summary["recording"]["sha256"] and summary["recording"]["imu_rate_hz"] == pytest.approx(100.0)
+    assert set(summary["consistency"]) == {"forward_nees_mean", "smoothed_nees_mean", "nis_mean"}
+    details = json.loads((out / "evaluate_outages.json").read_text())
+    assert len(details["30"]["max_h_error_m"]) >= 6
+    assert (out / "forward_trajectory.parquet").exists()
+
+
+def test_evaluate_rejects_unknown_model(tmp_path):
+    from bins500_graph.commands import evaluate as evaluate_command
+    from bins500_graph.errors import Bins500Error
+
+    with pytest.raises(Bins500Error):
+        evaluate_command.run(recording=tmp_path / "x.mcap", calib=None, config=None, model="bins500-17",
+                             outage=None, period=None, out=tmp_path / "run")
