@@ -23,8 +23,10 @@ to body axis ``j``.  Units are converted exactly once, here, with the constants 
 Loading is strict: unknown keys, wrong shapes (a missing axis), keys without their unit, booleans or
 strings where numbers belong, and non-finite numbers all raise :class:`Bins500Error` with one line
 naming the file and the dotted key.  ``bias``, ``scale`` and ``misalign`` are required; thermal terms
-default to zero; every sigma block is optional (a parameter without a sigma has no entry in
-``Calibration.sd``), but a sigma, when given, must be finite and non-negative.
+default to zero (with a logged warning: a file cut at a line end loses exactly these blocks); every
+sigma block is optional (a parameter without a sigma has no entry in ``Calibration.sd``), but a sigma,
+when given, must be finite and non-negative.  YAML is read with
+:func:`bins500_graph.config.safe_load_yaml` (safe, bounded in depth and alias expansion).
 
 The flat parameter names (:data:`PARAMETER_NAMES`) are those of ``summary.json`` (DESIGN.md):
 ``gyro_bias_x_dph``, ``gyro_scale_z_ppm``, ``gyro_misalign_xy_arcsec``, ``accel_bias_x_mg``,
@@ -44,6 +46,7 @@ import copy
 import dataclasses
 import datetime as _dt
 import hashlib
+import logging
 import math
 import os
 import tempfile
@@ -58,6 +61,8 @@ from bins500_graph.calibration import AXIS_NAMES, MISALIGN_PAIRS, TRIADS, Calibr
 from bins500_graph.errors import Bins500Error
 from bins500_graph.units import (ARCSEC_TO_RAD, DPH_TO_RPS, MG_TO_MPS2, MPS2_TO_MG, PPM_TO_UNIT,
                                  RAD_TO_ARCSEC, RPS_TO_DPH, UNIT_TO_PPM)
+
+log = logging.getLogger(__name__)
 
 SCHEMA_VERSION = 1
 MISALIGN_KEYS = tuple(AXIS_NAMES[i] + AXIS_NAMES[j] for i, j in MISALIGN_PAIRS)  # xy xz yx yz zx zy
@@ -184,6 +189,8 @@ def _triad_from_dict(triad: str, section: Any, path, sd_out: dict[str, float]) -
         if key not in section:
             if group in _REQUIRED_GROUPS:
                 _fail(f"missing key {triad}.{key}", path)
+            # optional, but never silently: a file cut at a line end loses exactly these blocks
+            log.warning("%s: no %s.%s: taken as zero", path if path is not None else "calibration", triad, key)
             human = np.zeros(len(comps))
         else:
             human = _vector(section, key, comps, triad, path)
@@ -378,6 +385,8 @@ def load_calibration(path: str | os.PathLike) -> Calibration:
         File missing or unreadable, not YAML, or failing validation (see :func:`calibration_from_dict`).
     """
     path = Path(path)
+    from bins500_graph.config import safe_load_yaml
+
     try:
         text = path.read_text(encoding="utf-8")
     except FileNotFoundError:
@@ -385,7 +394,7 @@ def load_calibration(path: str | os.PathLike) -> Calibration:
     except OSError as exc:
         raise Bins500Error(f"cannot read calibration file: {exc.strerror}", path) from None
     try:
-        content = yaml.safe_load(text)
+        content = safe_load_yaml(text)
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f" at line {mark.line + 1}" if mark is not None else ""

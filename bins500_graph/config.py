@@ -63,6 +63,84 @@ _SCHEMA_FIELDS = ("type", "nullable", "choices", "min", "max", "length")
 _CLI = "command line"
 
 
+MAX_YAML_DEPTH = 64  # nesting levels (after alias expansion); real files use fewer than 8
+MAX_YAML_NODES = 100_000  # scalars + collections after alias expansion; real files hold a few hundred
+
+
+class _BoundedSafeLoader(yaml.SafeLoader):
+    """``yaml.SafeLoader`` that refuses documents which would expand without bound.
+
+    Deep nesting would overflow Python's recursion (a ``RecursionError``, not a ``YAMLError``),
+    and aliases of collections (the "billion laughs" pattern) or a collection that contains itself
+    build a small object graph that every later walk (copy, JSON, hashing) expands exponentially
+    or forever.  Both are refused at load time with a ``yaml.composer.ComposerError``.
+    """
+
+    _depth = 0
+
+    def compose_node(self, parent, index):
+        if self._depth >= MAX_YAML_DEPTH:
+            raise yaml.composer.ComposerError(None, None, f"nested deeper than {MAX_YAML_DEPTH} levels",
+                                              self.peek_event().start_mark)
+        self._depth += 1
+        try:
+            return super().compose_node(parent, index)
+        finally:
+            self._depth -= 1
+
+    def compose_document(self):
+        node = super().compose_document()
+        _check_expanded_size(node)
+        return node
+
+
+def _yaml_children(node) -> list:
+    if isinstance(node, yaml.SequenceNode):
+        return list(node.value)
+    if isinstance(node, yaml.MappingNode):
+        return [x for pair in node.value for x in pair]
+    return []
+
+
+def _check_expanded_size(root) -> None:
+    """Size and depth of the node graph as a tree (aliases expanded), without expanding it."""
+    done: dict[int, tuple[int, int]] = {}  # id(node) -> (expanded nodes, depth)
+    on_path: set[int] = set()
+    stack = [(root, False)]
+    while stack:
+        node, leaving = stack.pop()
+        key = id(node)
+        if leaving:
+            children = _yaml_children(node)
+            size = 1 + sum(done[id(c)][0] for c in children)
+            depth = 1 + max((done[id(c)][1] for c in children), default=0)
+            on_path.discard(key)
+            done[key] = (size, depth)
+            if size > MAX_YAML_NODES or depth > MAX_YAML_DEPTH:
+                raise yaml.composer.ComposerError(
+                    None, None, f"expands (through aliases) to more than {MAX_YAML_NODES} nodes or "
+                    f"{MAX_YAML_DEPTH} levels", node.start_mark)
+            continue
+        if key in done:
+            continue
+        if key in on_path:
+            raise yaml.composer.ComposerError(None, None, "a collection contains itself (recursive alias)",
+                                              node.start_mark)
+        on_path.add(key)
+        stack.append((node, True))
+        stack.extend((c, False) for c in _yaml_children(node) if id(c) not in done)
+
+
+def safe_load_yaml(text: str) -> Any:
+    """``yaml.safe_load`` with bounds: refuses nesting deeper than :data:`MAX_YAML_DEPTH`, documents
+    that expand through aliases to more than :data:`MAX_YAML_NODES` nodes, and recursive aliases.
+
+    Raises ``yaml.YAMLError`` (a ``ComposerError``) like ``yaml.safe_load`` does for bad YAML.
+    Python tags (``!!python/object``) are refused as by ``yaml.safe_load``.
+    """
+    return yaml.load(text, Loader=_BoundedSafeLoader)  # noqa: S506 - a SafeLoader subclass
+
+
 def _read_yaml(path: Path, what: str) -> Any:
     try:
         text = path.read_text(encoding="utf-8")
@@ -71,7 +149,7 @@ def _read_yaml(path: Path, what: str) -> Any:
     except OSError as exc:
         raise Bins500Error(f"cannot read {what}: {exc.strerror}", path) from None
     try:
-        return yaml.safe_load(text)
+        return safe_load_yaml(text)
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f" at line {mark.line + 1}" if mark is not None else ""

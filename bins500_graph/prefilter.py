@@ -598,6 +598,12 @@ def prefilter(imu: pd.DataFrame, calibration: Calibration | None, config: Prefil
     check_columns(imu, IMU_COLUMNS, "IMU")
     n = len(imu)
     t_s = imu.index.to_numpy(dtype=float)
+    # the gap, predictor and interpolation steps assume a time axis: refuse one that is not
+    bad_t = np.flatnonzero(~np.isfinite(t_s) | np.r_[False, np.diff(t_s) < 0])
+    if len(bad_t):
+        raise Bins500Error(f"prefilter: IMU time stamps must be finite and non-decreasing; sample "
+                           f"{int(bad_t[0])} at t_s = {t_s[bad_t[0]]!r} is not (read recordings with "
+                           f"read_recording, which refuses such files)")
     dt = imu["dt"].to_numpy(dtype=float).copy()
     raw = np.stack([imu[c].to_numpy(dtype=float) for _, _, c in CHANNELS])  # (6, n), a copy
     fault_rows: list[tuple] = []

@@ -168,7 +168,7 @@ def _unit(section: Mapping[str, Any], table: Mapping[str, Any], where: str, mapp
     unit = section.get("unit")
     if unit is None:
         fail(f"{where} has no unit (one of {list(table)})", mapping_path)
-    if unit not in table:
+    if not isinstance(unit, str) or unit not in table:  # (a list or mapping is unhashable)
         fail(f"{where}.unit {unit!r} not one of {list(table)}", mapping_path)
     return unit, table[unit]
 
@@ -182,6 +182,11 @@ def _time_ns(table: _Table, section: Any, where: str, mapping_path) -> tuple[np.
     if "column" not in section:
         fail(f"{where} has no column", mapping_path)
     raw = table.column(section["column"], f"{where} column", mapping_path, integer_time=True)
+    with np.errstate(over="ignore"):  # int64 ns overflow (inf compares as too big)
+        too_big = np.flatnonzero(np.abs(raw.astype(np.float64)) * scale_ns >= 9.2e18)
+    if len(too_big):
+        fail(f"line {int(too_big[0]) + table.first_line}: {where} {raw[too_big[0]]!r} {unit} is out of "
+             f"range (beyond year 2262 in ns)", table.path)
     if raw.dtype == np.int64:
         t_ns = raw * scale_ns
     else:
@@ -265,7 +270,7 @@ def _read_gnss(section: Any, base: Path, mapping_path, t0_ns: int, epoch_imu: st
     if "fix" in section:
         sub = check_keys(section["fix"], ("column", "codes", "value"), "gnss.fix", mapping_path)
         if "value" in sub:
-            if sub["value"] not in FIX_CODES or len(sub) != 1:
+            if not isinstance(sub["value"], str) or sub["value"] not in FIX_CODES or len(sub) != 1:
                 fail(f"gnss.fix.value must be one of {list(FIX_CODES)} (and alone)", mapping_path)
             fix[:] = FIX_CODES[sub["value"]]
         else:
@@ -276,7 +281,8 @@ def _read_gnss(section: Any, base: Path, mapping_path, t0_ns: int, epoch_imu: st
             fix[:] = FIX_NONE
             known = np.zeros(k, bool)
             for code, name in codes.items():
-                if name not in FIX_CODES or isinstance(code, bool) or not isinstance(code, (int, float)):
+                if (not isinstance(name, str) or name not in FIX_CODES or isinstance(code, bool)
+                        or not isinstance(code, (int, float))):
                     fail(f"gnss.fix.codes: {code!r}: {name!r} is not number: one of {list(FIX_CODES)}",
                          mapping_path)
                 hit = raw == code

@@ -184,11 +184,13 @@ def load_yaml(path: str | os.PathLike, what: str) -> dict[str, Any]:
     """Read a YAML mapping; missing, empty or malformed files raise :class:`Bins500Error`."""
     import yaml
 
+    from bins500_graph.config import safe_load_yaml
+
     path = Path(path)
     if not path.is_file():
         fail(f"{what} not found", path)
     try:
-        content = yaml.safe_load(path.read_text())
+        content = safe_load_yaml(path.read_text())
     except (yaml.YAMLError, UnicodeDecodeError) as exc:
         fail(f"{what} is not valid YAML ({' '.join(str(exc).split())})", path)
     if content is None:

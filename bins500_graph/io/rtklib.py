@@ -190,6 +190,13 @@ def read_imu_csv(path: str | os.PathLike) -> ImuCsv:
     starts, ends, ends_nl, has_cr = _line_table(raw)
     if len(starts) == 0:
         fail("IMU CSV has no data rows", path)
+    # bytes no number or separator contains (non-ASCII, quotes, control characters) would make the
+    # CSV tokenizer fail without naming a row (or quote across rows): refused here with the row
+    b = np.frombuffer(raw, dtype=np.uint8)
+    odd = np.flatnonzero((b > 126) | (b == 34) | ((b < 32) & (b != 9) & (b != 10) & (b != 13)))
+    if len(odd):
+        row = min(int(np.searchsorted(ends_nl, odd[0], side="right")), len(starts) - 1)
+        fail(f"IMU CSV row {row + 1} holds the byte 0x{int(b[odd[0]]):02x}, which no number contains", path)
     commas = np.r_[0, np.cumsum(np.frombuffer(raw, dtype=np.uint8) == 44)]
     n_fields = commas[ends] - commas[starts] + 1
     bad = np.flatnonzero(n_fields != len(IMU_CSV_COLUMNS))

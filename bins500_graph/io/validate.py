@@ -7,7 +7,8 @@ info`` reports them without decoding a sample.  A finding has a severity:
 ``error``
     The recording is refused with a one-line :class:`~bins500_graph.errors.Bins500Error`:
     IMU time going backwards (beyond exact duplicates), more than 1 % non-finite IMU samples or a
-    run of more than 10 consecutive ones, non-positive ``dt``, an accelerometer that looks like it
+    run of more than 10 consecutive ones, non-positive ``dt``, a median ``dt`` more than 1.5 times
+    off the median time-stamp interval (``dt`` in another unit), an accelerometer that looks like it
     reports g instead of m/s^2, a gyro that reports implausible rates (> 20 rad/s at the 99.9th
     percentile: deg/s written as rad/s), GNSS/temperature/truth time going backwards, non-finite
     truth.
@@ -58,6 +59,7 @@ log = logging.getLogger(__name__)
 NONFINITE_MAX_FRACTION = 0.01  # more non-finite IMU samples than this fraction: refused
 NONFINITE_MAX_RUN = 10  # longer runs of consecutive non-finite IMU samples: refused
 GAP_FACTOR = 1.5  # IMU interval > GAP_FACTOR x nominal interval is a gap
+DT_MISMATCH_FACTOR = 1.5  # median dt vs median time-stamp interval beyond this factor: refused
 RATE_MISMATCH = 0.05  # declared vs measured IMU rate, relative
 ACCEL_CHECK_S = 10.0  # the "first seconds" over which |specific force| is checked [s]
 ACCEL_LOOKS_LIKE_G = (0.5, 1.5)  # median |f| [file unit] in this range: the file holds g
@@ -217,6 +219,14 @@ def _analyse_imu(t_s: np.ndarray, values: np.ndarray, declared_rate_hz: float) -
 
     # gaps, from the timestamps (dt carries the interval the sensor integrated over)
     interval = np.diff(t_s)
+    if len(interval) and np.isfinite(median_dt):
+        median_interval = float(np.median(interval))
+        if not (median_interval / DT_MISMATCH_FACTOR <= median_dt <= median_interval * DT_MISMATCH_FACTOR):
+            findings.append(Finding(
+                "error", "imu_dt_inconsistent", "imu",
+                f"IMU dt (median {median_dt:.6g} s) disagrees with the time stamps (median interval "
+                f"{median_interval:.6g} s): dt in another unit?", 0))
+            return _ImuAnalysis(findings, stats, keep, nonfinite)
     if np.isfinite(declared_rate_hz) and declared_rate_hz > 0:
         nominal_dt = 1.0 / declared_rate_hz
     else:
@@ -374,15 +384,19 @@ def _imu_values(rec: Recording) -> tuple[np.ndarray, np.ndarray]:
 def _analyse(rec: Recording, path=None):
     check_columns(rec.imu, IMU_COLUMNS, "IMU", path)
     t_imu, imu_values = _imu_values(rec)
-    imu = _analyse_imu(t_imu, imu_values, float(rec.meta.sensor.imu_rate_hz))
     gnss_df = rec.gnss
     if len(gnss_df):
         check_columns(gnss_df, GNSS_COLUMNS, "GNSS", path)
-        gnss = _analyse_gnss(gnss_df.index.to_numpy(dtype=np.float64),
-                             gnss_df["lat"].to_numpy(np.float64), gnss_df["lon"].to_numpy(np.float64),
-                             gnss_df["h"].to_numpy(np.float64), gnss_df["fix"].to_numpy())
-    else:
-        gnss = _analyse_gnss(np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0, np.int8))
+    # absurd values (dt of 1e300, positions of 1e308) overflow to inf/NaN, which the checks compare
+    # correctly; numpy's RuntimeWarnings would only add lines to the one-line CLI error
+    with np.errstate(all="ignore"):
+        imu = _analyse_imu(t_imu, imu_values, float(rec.meta.sensor.imu_rate_hz))
+        if len(gnss_df):
+            gnss = _analyse_gnss(gnss_df.index.to_numpy(dtype=np.float64),
+                                 gnss_df["lat"].to_numpy(np.float64), gnss_df["lon"].to_numpy(np.float64),
+                                 gnss_df["h"].to_numpy(np.float64), gnss_df["fix"].to_numpy())
+        else:
+            gnss = _analyse_gnss(np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0, np.int8))
     if rec.temperature is not None:
         check_columns(rec.temperature, TEMPERATURE_COLUMNS, "temperature", path)
     if rec.truth is not None:
