@@ -35,6 +35,10 @@ def run(out: Path) -> None:
                      out=out, json_out=False)
     summary = out / "summary.json"
     report = out / "report.html"
+    if summary.exists() and _available("matplotlib"):
+        from bins500_graph.report import write_report
+
+        write_report(out, report)
     if report.exists():
         print(f"report: {report.resolve()}")
     elif summary.exists():

@@ -1,0 +1,74 @@
+"""The accuracy report of a run folder: ``RUN/report.html`` and ``RUN/trajectory.mcap``.
+
+``data`` loads a run folder and derives what is drawn (numpy/pandas only), ``figures`` holds the
+plot functions (each draws on the Axes or Figure it is given; matplotlib is imported only inside
+this package), ``html`` assembles the self-contained page, ``foxglove`` writes the trajectories in
+Foxglove's well-known schemas.  Entry point: :func:`write_report`.
+
+References
+----------
+Chernodarov et al., Semi-natural testing of the BINS-500 software, section 3 (figures 4-19).
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from pathlib import Path
+from typing import Any
+
+log = logging.getLogger(__name__)
+
+__all__ = ["write_report", "ReportPaths"]
+
+
+class ReportPaths(tuple):
+    """``(html, mcap)`` paths written by :func:`write_report`."""
+
+    @property
+    def html(self) -> Path:
+        return self[0]
+
+    @property
+    def mcap(self) -> Path | None:
+        return self[1]
+
+
+def write_report(run_dir: str | os.PathLike, output: str | os.PathLike | None = None, *, recording: Any = None,
+                 foxglove: bool = True) -> ReportPaths:
+    """Write ``report.html`` (default ``RUN/report.html``) and ``RUN/trajectory.mcap`` of a run folder.
+
+    Parameters
+    ----------
+    run_dir : run folder (``summary.json`` + result tables)
+    output : HTML path; default ``run_dir/report.html``
+    recording : Recording, optional  use it instead of reading the file named in summary.json
+    foxglove : bool  also write ``trajectory.mcap``
+
+    Returns
+    -------
+    ReportPaths  (html path, mcap path or None)
+    """
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)  # headless; our figures never use pyplot anyway
+    from bins500_graph.report import data as rd
+    from bins500_graph.report.html import build_html
+    from bins500_graph.run import atomic_write_text
+
+    run = Path(run_dir)
+    data = rd.load_run(run, recording=recording)
+    out = Path(output) if output is not None else run / "report.html"
+    atomic_write_text(out, build_html(data))
+    mcap_path = None
+    if foxglove:
+        from bins500_graph.report.foxglove import write_trajectory_mcap
+
+        trajs = {"forward": data.forward.get("trajectory"),
+                 "smoothed": data.smoothed.get("trajectory") if data.has_smoothed else None}
+        origin = rd.origin_of(data)
+        mcap_path = write_trajectory_mcap(run / "trajectory.mcap", trajs, t0_ns=data.t0_ns,
+                                          time_system=data.time_system, origin_lla=origin,
+                                          metadata={"recording_sha256": str((data.summary.get("recording") or {})
+                                                                            .get("sha256", ""))})
+    return ReportPaths((out, mcap_path))
