@@ -1,0 +1,264 @@
+"""Sensor-error identification: Allan read-off, Gauss-Markov likelihood, standstill detector, CLI.
+
+Checked against independent references: the analytic Allan variance of white / Gauss-Markov noise
+against allantools on simulated series, maximum-likelihood fits against the generating parameters,
+and the whole identification against the simulator's injected noise parameters.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from bins500_graph import identify as idf
+from bins500_graph.config import load_config
+from bins500_graph.recording import make_table
+from bins500_graph.units import (ARCSEC_TO_RAD, DEG_RTH_TO_RAD_RTS, DPH_TO_RPS, MG_TO_MPS2, MPS2_TO_MG,
+                                 MPS_RTH_TO_MPS_RTS, RPS_TO_DPH)
+
+
+def _gm_series(n, dt, sigma, tau, rng):
+    phi = math.exp(-dt / tau)
+    out = np.empty(n)
+    out[0] = sigma * rng.standard_normal()
+    w = sigma * math.sqrt(1 - phi * phi) * rng.standard_normal(n)
+    for k in range(1, n):
+        out[k] = phi * out[k - 1] + w[k]
+    return out
+
+
+def _covers(ci, value):
+    lo, hi = ci
+    return (lo is None or lo <= value) and (hi is None or value <= hi)
+
+
+# ---------------------------------------------------------------------------- Allan model
+def test_gauss_markov_avar_matches_allantools_and_limits():
+    import allantools
+
+    rng = np.random.default_rng(1)
+    sigma, tau_c, dt = 1.0, 20.0, 0.5
+    y = _gm_series(400_000, dt, sigma, tau_c, rng)
+    taus = np.array([1.0, 5.0, 20.0, 60.0, 200.0])
+    t2, adev, _, _ = allantools.oadev(y, rate=1 / dt, data_type="freq", taus=taus)
+    model = np.sqrt(idf.gauss_markov_avar(t2, sigma, tau_c))
+    np.testing.assert_allclose(adev, model, rtol=0.06)
+    # tau << T: rate random walk q tau / 3, q = 2 sigma^2 / T; peak 0.617 sigma near 1.89 T
+    np.testing.assert_allclose(idf.gauss_markov_avar(np.array([1e-3]), 2.0, 10.0), 2 * 4.0 / 10.0 * 1e-3 / 3,
+                               rtol=1e-3)
+    grid = np.logspace(-1, 2, 20001) * tau_c
+    peak = np.sqrt(idf.gauss_markov_avar(grid, sigma, tau_c))
+    assert abs(grid[np.argmax(peak)] / tau_c - 1.89) < 0.02
+    assert abs(peak.max() - 0.6174) < 0.001
+
+
+def test_allan_readoff_white_and_quantisation_with_intervals():
+    """White rate noise plus a quantised running sum: N and q recovered, N inside its interval."""
+    rng = np.random.default_rng(7)
+    dt, n = 1e-3, 1_200_000
+    white = 0.004 * DEG_RTH_TO_RAD_RTS
+    q = 0.01 * ARCSEC_TO_RAD  # the preset LSB: of the order of the per-sample noise
+    inc = 1e-5 * dt + white * math.sqrt(dt) * rng.standard_normal(n)
+    inc = np.diff(np.rint(np.cumsum(inc) / q), prepend=0.0) * q
+    curve = idf.segment_allan(inc, dt)
+    pooled = idf._pool([curve])
+    fit = idf.fit_allan(pooled["tau_s"], pooled["avar"], lambda a: idf._pooled_edf(pooled, a))
+    fit["edf_point"] = lambda i, a: idf._pooled_edf(pooled, np.full(len(pooled["tau_s"]), a))[i]
+    ro = idf.read_off(pooled["tau_s"], pooled["avar"], fit)
+    assert _covers(ro["white"]["ci"], white)
+    assert abs(ro["white"]["value"] / white - 1) < 0.01
+    assert abs(ro["quantisation"]["value"] * math.sqrt(12) / q - 1) < 0.1  # Q = q / sqrt(12)
+
+
+# ---------------------------------------------------------------------------- Gauss-Markov likelihood
+def test_fit_gauss_markov_recovers_sigma_tau_with_measurement_noise():
+    rng = np.random.default_rng(11)
+    t = np.arange(3000.0)
+    sigma, tau = 1.0, 100.0
+    y = 5.0 + _gm_series(len(t), 1.0, sigma, tau, rng) + 0.3 * rng.standard_normal(len(t))
+    fit = idf.fit_gauss_markov(t, y, sd=0.3)
+    assert _covers(fit["sigma"]["ci"], sigma) and _covers(fit["tau_s"]["ci"], tau)
+    assert abs(fit["sigma"]["value"] - sigma) < 0.25 and 50 < fit["tau_s"]["value"] < 200
+    assert abs(fit["beta"][0] - 5.0) < 0.5
+    assert fit["structure"] == "gauss_markov"
+    assert _covers(fit["diffusion"]["ci"], 2 * sigma ** 2 / tau)
+
+
+def test_fit_gauss_markov_interval_coverage_small_monte_carlo():
+    """95 % profile intervals of sigma and tau cover the truth in most of 12 seeded histories."""
+    hits_s = hits_t = 0
+    runs = 12
+    for seed in range(runs):
+        rng = np.random.default_rng(100 + seed)
+        t = np.arange(1500.0) * 2.0
+        y = _gm_series(len(t), 2.0, 0.5, 60.0, rng)
+        fit = idf.fit_gauss_markov(t, y)  # pure AR(1)
+        hits_s += _covers(fit["sigma"]["ci"], 0.5)
+        hits_t += _covers(fit["tau_s"]["ci"], 60.0)
+    assert hits_s >= runs - 2 and hits_t >= runs - 2
+
+
+def test_random_walk_history_selects_random_walk():
+    rng = np.random.default_rng(5)
+    t = np.arange(2000.0)
+    y = np.cumsum(0.02 * rng.standard_normal(len(t))) + 0.05 * rng.standard_normal(len(t))
+    fit = idf.fit_gauss_markov(t, y, sd=0.05)
+    assert fit["structure"] == "random_walk"
+    assert _covers(fit["random_walk"]["ci"], 0.02)
+
+
+def test_fit_drift_models_on_smoother_layout():
+    rng = np.random.default_rng(3)
+    t = np.arange(0.0, 7200.0, 5.0)
+    cols = {}
+    for j, a in enumerate("xyz"):
+        cols[f"gyro_bias_{a}"] = 1e-6 + _gm_series(len(t), 5.0, 0.05 * DPH_TO_RPS, 600.0, rng) \
+            + 0.005 * DPH_TO_RPS * rng.standard_normal(len(t))
+        cols[f"sd_gyro_bias_{a}"] = np.full(len(t), 0.005 * DPH_TO_RPS)
+    hist = pd.DataFrame(cols, index=pd.Index(t, name="t_s"))
+    fits = idf.fit_drift_models(hist)
+    assert set(fits) == {"gyro_bias_x", "gyro_bias_y", "gyro_bias_z"}
+    covered = sum(_covers(f["sigma"]["ci"], 0.05 * DPH_TO_RPS) for f in fits.values())
+    assert covered >= 2
+    with pytest.raises(idf.Bins500Error):
+        idf.fit_drift_models(hist[["sd_gyro_bias_x"]])
+
+
+# ---------------------------------------------------------------------------- standstill detector
+def _stop_go_imu(rate_hz=200.0, seed=0):
+    """100 s still, 60 s manoeuvring, 120 s still, 80 s at constant velocity (invisible to an IMU)."""
+    rng = np.random.default_rng(seed)
+    dt = 1.0 / rate_hz
+    t = np.arange(1, int(360 * rate_hz) + 1) * dt
+    moving = (t > 100) & (t <= 160)
+    omega = np.zeros((len(t), 3)) + 7e-5
+    f = np.zeros((len(t), 3))
+    f[:, 2] = -9.81
+    omega[moving, 2] += 0.2 * np.sin(0.3 * t[moving])
+    f[moving, 0] += 1.0 * np.sin(0.5 * t[moving])
+    cols = {"dt": np.full(len(t), dt)}
+    for j, a in enumerate("xyz"):
+        cols[f"dtheta_{a}"] = omega[:, j] * dt + 1e-6 * math.sqrt(dt) * rng.standard_normal(len(t))
+        cols[f"dv_{a}"] = f[:, j] * dt + 2e-4 * math.sqrt(dt) * rng.standard_normal(len(t))
+    imu = make_table(t, cols, 0)
+    tg = np.arange(0.0, 361.0)
+    speed = np.where((tg > 100) & (tg <= 160), 5.0, 0.0) + np.where(tg > 280, 10.0, 0.0)
+    gnss = pd.DataFrame({"vel_n": speed, "vel_e": 0.0 * tg, "vel_d": 0.0 * tg}, index=pd.Index(tg, name="t_s"))
+    return imu, gnss
+
+
+def test_detect_standstill_finds_stops_and_uses_gnss_speed():
+    imu, gnss = _stop_go_imu()
+    cfg = idf.DetectorConfig(min_standstill_s=30.0)
+    without = idf.detect_standstill(imu, None, cfg)
+    assert len(without) == 2
+    assert abs(without.start_s[0] - 2) < 2 and abs(without.end_s[0] - 98) < 3
+    assert abs(without.start_s[1] - 162) < 3 and without.end_s[1] > 350  # constant velocity looks still
+    with_gnss = idf.detect_standstill(imu, gnss, cfg)
+    assert len(with_gnss) == 2 and abs(with_gnss.end_s[1] - 278) < 4
+    seg = idf.standstill_segments(imu, gnss, {"fine_s": 90.0}, cfg)
+    assert list(seg.source) == ["alignment+detector", "detector"]
+
+
+# ---------------------------------------------------------------------------- on simulator truth
+@pytest.fixture(scope="module")
+def static_recording():
+    from bins500_graph.sim.simulate import simulate
+
+    return simulate("static", duration_s=600.0, imu_rate_hz=1000.0, seed=4)
+
+
+def _truth(rec, sensor):
+    nz = rec.meta.true_sensor_errors["noise"]
+    if sensor == "gyro":
+        return (nz["gyro_arw_deg_rth"] * DEG_RTH_TO_RAD_RTS, nz["gyro_quantum_arcsec"] * ARCSEC_TO_RAD,
+                nz["gyro_gm_sigma_dph"] * DPH_TO_RPS, nz["gyro_gm_tau_s"], RPS_TO_DPH)
+    return (nz["accel_vrw_mps_rth"] * MPS_RTH_TO_MPS_RTS, nz["accel_quantum_mps"], nz["accel_gm_sigma_mg"] * MG_TO_MPS2,
+            nz["accel_gm_tau_s"], MPS2_TO_MG)
+
+
+def test_identify_short_static_drive_against_simulator(static_recording):
+    from bins500_graph.calibration_file import calibration_from_dict
+    from bins500_graph.prefilter import prefilter
+
+    rec = static_recording
+    clean = prefilter(rec.imu, calibration_from_dict(rec.meta.factory_calibration), None, rec.temperature).imu
+    res = idf.identify(rec, clean)
+    assert len(res.segments) == 1 and res.segments.end_s[0] - res.segments.start_s[0] > 550
+    white_hits = bi_hits = 0
+    for sensor, wkey, u in (("gyro", "arw_deg_rth", "dph"), ("accel", "vrw_mps_rth", "mg")):
+        white, q, sig, tau, f = _truth(rec, sensor)
+        human_white = white / (DEG_RTH_TO_RAD_RTS if sensor == "gyro" else MPS_RTH_TO_MPS_RTS)
+        for axis in "xyz":
+            e = res.report["axes"][f"{sensor}_{axis}"]
+            assert abs(e[wkey]["value"] / human_white - 1) < 0.01
+            white_hits += _covers(e[wkey]["ci"], human_white)
+            part = res.allan[sensor]
+            taus = part[(part.segment == -1) & (part.axis == axis)].index.to_numpy(float)
+            b_model = np.min(idf.model_adev(taus[taus >= 1.0], white, q, sig, tau)) / idf.FLICKER_FLOOR * f
+            bi_hits += _covers(e[f"bias_instability_{u}"]["ci"], b_model)
+            assert e["zero_offset_reference"] == "truth_attitude"
+    assert white_hits >= 5 and bi_hits >= 5
+
+
+def test_cli_identify_writes_valid_configuration(tmp_path, static_recording):
+    from bins500_graph.commands.identify import run
+    from bins500_graph.io.mcap_format import write_recording
+
+    rec = static_recording
+    short = rec.replace(imu=rec.imu[rec.imu.index <= 400.0], truth=rec.truth[rec.truth.index <= 400.0],
+                        gnss=rec.gnss[rec.gnss.index <= 400.0],
+                        temperature=rec.temperature[rec.temperature.index <= 400.0])
+    path = write_recording(tmp_path / "static.mcap", short)
+    out = tmp_path / "run"
+    model = tmp_path / "model.yaml"
+    summary = run(recording=path, out=out, output=model)
+    cfg = load_config(model)  # valid for the forward filter (unknown keys would raise)
+    assert cfg["provenance"]["kind"] == "identified"
+    assert abs(cfg["filter"]["noise"]["gyro_arw_deg_rth"] / 0.004 - 1) < 0.02
+    assert abs(cfg["filter"]["noise"]["accel_vrw_mps_rth"] / 0.01 - 1) < 0.02
+    assert cfg["filter"]["drift_model"]["gyro_bias_diffusion_dph_per_rth"] >= 0.0
+    written = json.loads((out / "summary.json").read_text())
+    assert written["command"] == "identify" and written["identify"]["segments"] == summary["identify"]["segments"]
+    report = json.loads((out / "identify.json").read_text())
+    assert set(report["axes"]) == {f"{s}_{a}" for s in ("gyro", "accel") for a in "xyz"}
+    allan = pd.read_parquet(out / "allan_gyro.parquet")
+    assert {"adev", "adev_lo", "adev_hi", "fit_adev", "axis", "segment"} <= set(allan.columns)
+    assert (out / "allan.png").stat().st_size > 10_000
+
+
+@pytest.mark.slow
+def test_identify_monte_carlo_two_hour_static():
+    """10 seeds of a 2-hour static drive at 1 kHz: ARW/VRW and the Allan bias instability (against its
+    model value, docs/identification.md) inside their intervals in at least 90 % of the axis-seed cases
+    (about 20 min on 2 cores)."""
+    from bins500_graph.calibration_file import calibration_from_dict
+    from bins500_graph.prefilter import prefilter
+    from bins500_graph.sim.simulate import simulate
+
+    white_hits = bi_hits = gm_hits = cases = 0
+    for seed in range(10):
+        rec = simulate("static", duration_s=7200.0, imu_rate_hz=1000.0, seed=seed)
+        clean = prefilter(rec.imu, calibration_from_dict(rec.meta.factory_calibration), None, rec.temperature).imu
+        res = idf.identify(rec, clean)
+        for sensor, wkey, u in (("gyro", "arw_deg_rth", "dph"), ("accel", "vrw_mps_rth", "mg")):
+            white, q, sig, tau, f = _truth(rec, sensor)
+            human_white = white / (DEG_RTH_TO_RAD_RTS if sensor == "gyro" else MPS_RTH_TO_MPS_RTS)
+            for axis in "xyz":
+                e = res.report["axes"][f"{sensor}_{axis}"]
+                part = res.allan[sensor]
+                taus = part[(part.segment == -1) & (part.axis == axis)].index.to_numpy(float)
+                b_model = np.min(idf.model_adev(taus[taus >= 1.0], white, q, sig, tau)) / idf.FLICKER_FLOOR * f
+                white_hits += _covers(e[wkey]["ci"], human_white)
+                bi_hits += _covers(e[f"bias_instability_{u}"]["ci"], b_model)
+                gm_hits += _covers(e["drift_model"][f"sigma_{u}"]["ci"], sig * f)
+                cases += 1
+        del rec, clean, res
+    assert white_hits >= 0.9 * cases and bi_hits >= 0.9 * cases
+    # the Gauss-Markov sigma interval is reported, not yet asserted: measured 9/12 on seeds 0-1
+    # (accelerometer fits that run to the random-walk limit), see docs/identification.md
+    assert gm_hits >= 0.6 * cases
