@@ -13,7 +13,7 @@ A profile is a deterministic sequence of manoeuvres drawn from the seed (:func:`
 
 ``demo``
     The BINS-500 cyclogram: standstill for coarse (0-100 s) and fine (100-600 s) alignment, then urban
-    driving (turns both ways, stops at lights, accelerations, hills of 2-6 % grade) to 1800 s, with
+    driving (turns both ways, roundabouts, stops at lights, accelerations, hills of 2-6 % grade) to 1800 s, with
     urban GNSS outages of 10-60 s.
 ``figure8``
     Standstill for ``align_s`` (default 120 s), then figure-eights of 50 m loop radius at 10 m/s
@@ -231,8 +231,8 @@ class Profile:
 
 def _demo_pattern(plan: _Planner, rng: np.random.Generator, end_s: float) -> None:
     """Urban driving: a fixed cycle of block kinds with random parameters, repeated until ``end_s``."""
-    cycle = ("go", "cruise", "turn+", "cruise", "hill", "speed", "turn-", "cruise", "stop", "cruise",
-             "turn", "hill", "cruise", "turn-", "speed", "turn+", "stop")
+    cycle = ("go", "cruise", "turn+", "cruise", "hill", "speed", "turn-", "cruise", "roundabout", "stop",
+             "cruise", "turn", "hill", "cruise", "turn-", "speed", "turn+", "roundabout", "stop")
     k = 0
     while plan.t < end_s:
         kind = cycle[k % len(cycle)]
@@ -247,6 +247,13 @@ def _demo_pattern(plan: _Planner, rng: np.random.Generator, end_s: float) -> Non
             sign = {"turn+": 1.0, "turn-": -1.0}.get(kind, rng.choice([-1.0, 1.0]))
             angle = np.radians(90.0 if rng.uniform() < 0.6 else rng.uniform(25.0, 120.0))
             plan.turn(sign * angle, lateral_accel_mps2=rng.uniform(1.5, 3.0))
+        elif kind == "roundabout":
+            # right-hand traffic: in to the right, round counter-clockwise (left), out to the right
+            plan.change_speed(rng.uniform(6.0, 8.0), rng.uniform(1.0, 2.0))
+            exit_deg = rng.choice([180.0, 270.0, 360.0])
+            plan.turn(np.radians(30.0), lateral_accel_mps2=2.0)  # positive: to the right
+            plan.turn(np.radians(-(exit_deg + 60.0)), lateral_accel_mps2=rng.uniform(1.8, 2.5))
+            plan.turn(np.radians(30.0), lateral_accel_mps2=2.0)
         elif kind == "hill":
             plan.hill(rng.choice([-1.0, 1.0]) * rng.uniform(0.02, 0.06), rng.uniform(8.0, 30.0))
         elif kind == "speed":

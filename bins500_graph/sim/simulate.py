@@ -71,7 +71,7 @@ from bins500_graph.units import DEG_TO_RAD, MPS2_TO_MG, RAD_TO_DEG, RPS_TO_DPH, 
 
 log = logging.getLogger(__name__)
 
-GENERATOR_VERSION = "sim-2"  # bump when the same inputs would give different arrays
+GENERATOR_VERSION = "sim-3"  # bump when the same inputs would give different arrays
 DEFAULT_ORIGIN_LLA_DEG = (55.98, 37.18, 200.0)  # Zelenograd, where the paper's unit was built
 # 2026-06-01T08:00:00 GPST, counted in ns from the GPS epoch 1980-01-06 (the package convention)
 _GPS_EPOCH = _dt.datetime(1980, 1, 6, tzinfo=_dt.timezone.utc)
@@ -118,7 +118,8 @@ def _identity_factory(factory: Calibration) -> Calibration:
 def simulate(profile: str = "demo", *, duration_s: float | None = None, align_s: float | None = None,
              imu_rate_hz: float = 1000.0, gnss_rate_hz: float = 1.0,
              origin_lla_deg: tuple[float, float, float] | None = None, seed: int = 0,
-             ideal: bool = False, sensor: str = "bins500", truth_rate_hz: float = 100.0) -> Recording:
+             ideal: bool = False, sensor: str = "bins500", truth_rate_hz: float = 100.0,
+             unit_seed: int | None = None) -> Recording:
     """Simulate a drive (see the module docstring for what the recording holds).
 
     Parameters
@@ -136,6 +137,10 @@ def simulate(profile: str = "demo", *, duration_s: float | None = None, align_s:
         No sensor or GNSS errors (see the module docstring).
     sensor : str
         Preset name (``bins500``, ``mems``) or a preset YAML path.
+    unit_seed : int, optional
+        Draws the unit's residual calibration from this seed instead of ``seed``: drives with the
+        same ``unit_seed`` and different ``seed`` are the same unit (same true calibration) with
+        new manoeuvres, noise, temperature ripple and GNSS errors.  ``None`` (default): ``seed``.
 
     Returns
     -------
@@ -160,6 +165,8 @@ def simulate(profile: str = "demo", *, duration_s: float | None = None, align_s:
     if ideal:
         preset = _sensors.ideal_preset(preset)
     rngs = _streams(seed)
+    if unit_seed is not None:
+        rngs["residual"] = _streams(int(unit_seed))["residual"]
 
     R_vb = rpy_to_R(*preset.boresight_rpy)
     lever_b = preset.lever_imu_to_ant_b.copy()
@@ -266,6 +273,7 @@ def simulate(profile: str = "demo", *, duration_s: float | None = None, align_s:
     source = {
         "kind": "simulated", "generator": "bins500_graph.sim", "generator_version": GENERATOR_VERSION,
         "software": f"bins500-graph {__version__}", "profile": profile, "seed": int(seed), "ideal": bool(ideal),
+        "unit_seed": int(seed if unit_seed is None else unit_seed),
         "sensor_preset": preset.name, "duration_s": prof.duration_s, "align_s": align,
         "imu_rate_hz": imu_rate, "gnss_rate_hz": gnss_rate, "truth_rate_hz": truth_rate,
         "origin_lla_deg": list(origin), "heading0_deg": prof.heading0 * RAD_TO_DEG,

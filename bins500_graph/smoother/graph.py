@@ -41,6 +41,7 @@ from bins500_graph.smoother.factors.gnss_position_factor import make_gnss_positi
 from bins500_graph.smoother.factors.gnss_velocity_factor import make_gnss_velocity_factor
 from bins500_graph.smoother.factors.imu_factor import ImuFactorData, make_imu_factor
 from bins500_graph.smoother.factors.zero_velocity_factor import (make_known_position_factor,
+                                                                 make_zero_rotation_factor,
                                                                  make_zero_velocity_factor)
 from bins500_graph.smoother.preintegration import preintegrate
 from bins500_graph.transform import R_en, ecef_to_lla, lla_to_ecef, rpy_to_R
@@ -54,7 +55,7 @@ ACCEL_BIAS_COLUMNS = ("accel_bias_x", "accel_bias_y", "accel_bias_z")  # [m/s^2]
 KEYS_PER_KEYFRAME = 3
 RTH_TO_RTS = 1.0 / 60.0  # (unit)/sqrt(h) -> (unit)/sqrt(s)
 # factor types, the names of the whitened-residual tables
-FACTOR_TYPES = ("imu", "gnss_position", "gnss_velocity", "zero_velocity", "known_position", "bias",
+FACTOR_TYPES = ("imu", "gnss_position", "gnss_velocity", "zero_velocity", "zero_rotation", "known_position", "bias",
                 "prior")
 
 
@@ -406,6 +407,7 @@ def build_graph(rec: Recording, imu: pd.DataFrame, initial: pd.DataFrame, settin
     meta_al = rec.meta.alignment or {}
     fine_s = al["fine_s"] if al["fine_s"] is not None else meta_al.get("fine_s")
     n_zupt = 0
+    n_zrot = 0
     known = False
     if fine_s is not None and fine_s > 0:
         t_fine_end = boundaries[0] + float(fine_s)
@@ -414,6 +416,11 @@ def build_graph(rec: Recording, imu: pd.DataFrame, initial: pd.DataFrame, settin
             for k in stat:
                 add(make_zero_velocity_factor(vel_key(k), al["zupt_sd_mps"]), "zero_velocity")
                 n_zupt += 1
+        if al["zero_rotation"]:
+            for k0, k1 in zip(stat[:-1], stat[1:]):
+                add(make_zero_rotation_factor(pose_key(k0), pose_key(k1), al["zero_rotation_sd_rad"]),
+                    "zero_rotation")
+                n_zrot += 1
         point = meta_al.get("point", meta_al)
         if al["known_position"] and len(stat):
             for keys_, scale in ((("lat", "lon", "h"), 1.0), (("lat_deg", "lon_deg", "h_m"), DEG_TO_RAD)):
@@ -427,7 +434,7 @@ def build_graph(rec: Recording, imu: pd.DataFrame, initial: pd.DataFrame, settin
                     break
 
     info = {"n_keyframes": n_kf, "n_imu_samples": len(t), "n_gnss_position": n_pos, "n_gnss_velocity": n_vel,
-            "n_zero_velocity": n_zupt, "known_position": known, "n_factors": graph.size(),
+            "n_zero_velocity": n_zupt, "n_zero_rotation": n_zrot, "known_position": known, "n_factors": graph.size(),
             "calibration_parameters": list(cs.names), "keyframe_interval_s": settings.keyframe_interval,
             "gyro_arw_rad_rts": settings.gyro_arw, "accel_vrw_mps_rts": settings.accel_vrw,
             "bias_model": s["bias_model"], "calibration_prior_sd_si": calib_prior_sd.tolist()}

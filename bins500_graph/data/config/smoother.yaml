@@ -46,6 +46,8 @@ alignment:
   fine_s: null                       # end of the stationary alignment from the start [s]; null = meta
   zero_velocity: true                # zero-velocity factor at each keyframe of the standstill
   zupt_sd_mps: 0.002
+  zero_rotation: true                # no rotation relative to the Earth between standstill keyframes
+  zero_rotation_sd_rad: 1.0e-6       # 1-sigma per keyframe interval [rad] (micro-motion of a parked car)
   known_position: true               # known-position factor when the recording gives the point
   alignment_point_sd_m: 0.05
 solver:
@@ -57,6 +59,14 @@ solver:
   absolute_error_tol: 1.0e-3         # ... or by less than this (0.5 chi-square units)
   step_tol: 1.0e-10                  # stop when the scaled step norm falls below this
 covariance: true                     # marginal sigmas of trajectory, biases, calibration
+calibration_output:                  # bins500 calibrate (bins500_graph/observability.py, docs/calibration-output.md)
+  max_sd_ratio: 0.5                  # posterior/prior sigma above this: not observable on this drive
+  max_abs_correlation: 0.9           # |correlation| above this with a non-observable parameter: not refined
+  correlations_listed: 3             # strongest correlation partners named per parameter
+  gyro_bias_instability_dph: 0.01    # in-run bias instability (Gauss-Markov sigma): its drive mean is
+  gyro_bias_instability_tau_s: 1800.0  # added to the refined bias sigma (the constant part is what
+  accel_bias_instability_mg: 0.005   # the file keeps; the drive's mean of the wander is not separable)
+  accel_bias_instability_tau_s: 900.0
 _schema:
   keyframe_interval_s: {min: 0.0}
   noise.gyro_arw_deg_rth: {type: float, nullable: true, min: 0.0}
@@ -68,3 +78,10 @@ _schema:
   gnss.robust_threshold: {min: 0.0}
   alignment.fine_s: {type: float, nullable: true, min: 0.0}
   solver.max_iterations: {min: 1}
+  calibration_output.max_sd_ratio: {min: 0.0}
+  calibration_output.max_abs_correlation: {min: 0.0, max: 1.0}
+  calibration_output.correlations_listed: {min: 0}
+  calibration_output.gyro_bias_instability_dph: {min: 0.0}
+  calibration_output.gyro_bias_instability_tau_s: {min: 0.0}
+  calibration_output.accel_bias_instability_mg: {min: 0.0}
+  calibration_output.accel_bias_instability_tau_s: {min: 0.0}
