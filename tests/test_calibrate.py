@@ -186,10 +186,6 @@ def test_demo_observable_parameters_within_3_sigma(demo_run):
     assert not s["calibration"]["gyro_scale_x_ppm"]["observable"]
 
 
-@pytest.mark.xfail(reason="measured 80 ppm (sd ratio 0.80 of the 100 ppm prior) on the 30 min demo drive; "
-                          "the forward filter's 64 ppm from a 220 ppm prior is about as much information; "
-                          "correlation -0.74 with the weakly observed vertical gyro bias (0.09 deg/h)",
-                   strict=False)
 def test_demo_z_gyro_scale_sigma(demo_run):
     _, _, s = demo_run
     e = s["calibration"]["gyro_scale_z_ppm"]
@@ -286,17 +282,20 @@ def test_kill_during_calibrate_leaves_no_partial_files(tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(reason="measured 0.814 m (factory) vs 0.823 m (refined): on a 20 min figure-8 only the "
-                          "horizontal gyro biases pass the gate, and the forward filter re-estimates those in-run",
-                   strict=False)
 def test_cross_drive_outage_improves(tmp_path):
+    """Calibrate on a figure-8 calibration drive (10 Hz GNSS, 30 min), replay a demo drive of the same unit.
+
+    The replay uses the basic 15-state filter (the operational real-time filter: its state has no
+    calibration augmentation, so what the factory file gets wrong stays wrong unless the refined file
+    fixes it).  Measured: 2.59 m (factory) -> 0.84 m (refined) at 200 Hz.
+    """
     from bins500_graph.config import load_config
     from bins500_graph.evaluate import outage_metric
     from bins500_graph.filter.forward import run_forward
 
     unit = 7
-    f8 = simulate("figure8", duration_s=1200.0, imu_rate_hz=100.0, seed=unit, unit_seed=unit)
-    demo = simulate("demo", duration_s=1800.0, imu_rate_hz=100.0, seed=unit + 100, unit_seed=unit)
+    f8 = simulate("figure8", duration_s=1800.0, imu_rate_hz=200.0, gnss_rate_hz=10.0, seed=unit, unit_seed=unit)
+    demo = simulate("demo", duration_s=1800.0, imu_rate_hz=200.0, seed=unit + 100, unit_seed=unit)
     for triad in ("gyro", "accel"):  # the same unit (provenance notes name the drive)
         assert demo.meta.true_sensor_errors["calibration"][triad] == f8.meta.true_sensor_errors["calibration"][triad]
     path = tmp_path / "f8.mcap"
@@ -304,7 +303,7 @@ def test_cross_drive_outage_improves(tmp_path):
     _calibrate_cli(tmp_path, path, tmp_path / "refined.yaml", tmp_path / "run")
     refined = load_calibration(tmp_path / "refined.yaml")
     factory = calibration_from_dict(demo.meta.factory_calibration)
-    cfg = load_config()
+    cfg = load_config(None, {"filter": {"state_set": "nav15"}})
     t_nav = run_forward(demo, cfg, factory).t_nav_start_s
     m_f = outage_metric(demo, cfg, factory, 60.0, 180.0, t_nav)["max_h_error_rms_m"]
     m_r = outage_metric(demo, cfg, refined, 60.0, 180.0, t_nav)["max_h_error_rms_m"]
