@@ -53,18 +53,26 @@ def clean_drive():
     return car_like(400_000, seed=7)  # 2.4 M sample-axes
 
 
-def test_false_alarms_on_clean_car_data(clean_drive):
+PREDICTORS = pytest.mark.parametrize("predictor", [
+    {},  # the default: two-sided interpolation from 4 samples on each side (replay)
+    {"predictor": "causal", "predictor_half_window_samples": 8},  # real-time: the last 16 samples
+], ids=["two_sided", "causal"])
+
+
+@PREDICTORS
+def test_false_alarms_on_clean_car_data(clean_drive, predictor):
     imu, truth, noisy = clean_drive
-    res = prefilter(imu, None, NO_CAL)
+    res = prefilter(imu, None, NO_CAL | predictor)
     assert isinstance(res, PrefilterResult)
     sample_axes = len(imu) * 6
     assert sample_axes >= 2_000_000
     n_alarms = int((res.faults["kind"] != "dropped").sum())
     assert n_alarms <= 1e-5 * sample_axes, res.faults
     assert res.stats["false_alarm_rate_per_sample"] < 1e-5
-    # nothing repaired: output equals input
+    # nothing repaired but the (at most a few) false alarms: output equals input elsewhere
+    flagged = np.isin(imu.index.to_numpy(), res.faults["t_s"].to_numpy())
     for c in DTHETA_COLUMNS + DV_COLUMNS:
-        np.testing.assert_array_equal(res.imu[c].to_numpy(), noisy[c])
+        np.testing.assert_array_equal(res.imu[c].to_numpy()[~flagged], noisy[c][~flagged])
     # the robust noise estimate recovers the injected noise (the ARW / VRW)
     for name, sd in (("gyro_x", SD_GYRO), ("accel_z", SD_ACCEL)):
         assert res.stats["channels"][name]["noise_sd_per_sample"] == pytest.approx(sd, rel=0.05)
@@ -72,7 +80,8 @@ def test_false_alarms_on_clean_car_data(clean_drive):
     assert list(res.faults.columns) == list(FAULT_COLUMNS)
 
 
-def test_spikes_detected_and_repaired(clean_drive):
+@PREDICTORS
+def test_spikes_detected_and_repaired(clean_drive, predictor):
     imu, truth, noisy = clean_drive
     rng = np.random.default_rng(11)
     n = len(imu)
@@ -87,7 +96,7 @@ def test_spikes_detected_and_repaired(clean_drive):
         bad[c] = values
         injected[c] = (idx, size)
     before = bad.copy()
-    res = prefilter(bad, None, NO_CAL)
+    res = prefilter(bad, None, NO_CAL | predictor)
     pd.testing.assert_frame_equal(bad, before)  # input not mutated
     spikes = res.faults[res.faults["kind"] == "spike"]
     total, found, wrong = 0, 0, 0
@@ -104,10 +113,12 @@ def test_spikes_detected_and_repaired(clean_drive):
         # reported size matches the injected size (in sigma)
         sizes = mine.set_index("t_s")["size"].reindex(t_inj[hit]).to_numpy()
         assert np.median(np.abs(sizes - np.abs(size[hit]))) < 1.5
-        # repaired to within ~1-2 sigma of the clean (noisy, spike-free) value
+        # repaired to the prediction: its error against the clean (noisy, spike-free) value is the
+        # prediction error plus the sample's own noise, sigma sqrt(1 + sum w^2)
+        repair_sd = math.sqrt(1.0 + res.stats["predictor"]["variance_factor"])
         err = (res.imu[c].to_numpy()[idx] - noisy[c][idx]) / SD[c]
-        assert np.sqrt(np.mean(err ** 2)) < 1.5
-        assert np.mean(np.abs(err) < 2.5) > 0.95
+        assert np.sqrt(np.mean(err ** 2)) < 1.25 * repair_sd
+        assert np.mean(np.abs(err) < 2.5 * repair_sd) > 0.95
     assert found / total >= 0.99, (found, total)
     assert wrong <= 1e-5 * len(imu) * 6 + 2
     assert res.stats["faults"]["spike"] == found + wrong

@@ -5,6 +5,8 @@ enabled: true
 predictor: two_sided                 # two_sided (interpolating from both neighbours; replay)
                                      # or causal (extrapolating from past samples; real-time)
 predictor_half_window_samples: 4     # two_sided: samples each side; causal: uses twice as many past
+                                     # (causal needs 8, i.e. 16 past samples, to meet the 1 kHz targets;
+                                     # with 4 its prediction noise lets repairs cascade)
 predictor_degree: 2                  # degree of the local least-squares polynomial
 spike_threshold_sigma: 5.5           # |normalised prediction residual| above this is a spike
 max_passes: 4                        # detection/repair passes (clusters of spikes)
