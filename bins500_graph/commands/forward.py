@@ -56,13 +56,11 @@ def run(recording: Path, config: Path | None, calib: Path | None, model: str, no
 
     if model not in ("phi", "bins500-17"):
         raise Bins500Error(f"unknown --model {model!r} (phi or bins500-17)")
-    if model != "phi":
-        raise Bins500Error("--model bins500-17 is not available in this version (the phi-angle model is)")
     if init not in (None, "truth"):
         raise Bins500Error(f"unknown --init {init!r} (only 'truth')")
     out = Path(out)
     timer = Timer()
-    overrides = {"strapdown": {"method": method, "imu_rate_hz": imu_rate}}
+    overrides = {"strapdown": {"method": method, "imu_rate_hz": imu_rate}, "filter": {"model": model}}
     with timer("read"):
         rec, cfg, cal = load_inputs(recording, config, calib, overrides)
     summary: dict = {"command": "forward", "recording": recording_summary(recording, rec),
