@@ -444,6 +444,10 @@ def run_forward(rec: Recording, config: Mapping[str, Any] | None, calibration: C
     -------
     ForwardResult
     """
+    if filter_section(config).get("model", "phi") == "bins500-17":
+        from bins500_graph.filter.bins500_17 import run_forward_17
+
+        return run_forward_17(rec, config, calibration, gnss_mask=gnss_mask, init=init)
     if init not in (None, "truth"):
         raise Bins500Error(f"init must be None or 'truth', got {init!r}")
     clock0 = time.perf_counter()
