@@ -453,6 +453,11 @@ def calibrate(rec: Recording, factory: Calibration, config: Mapping[str, Any] | 
         if n in BIAS_NAMES:
             s = float(np.hypot(s, wander[n.split("_")[0]]))
         new_sd[n] = s
+    # a factory file without sigmas (every imported recording): the refined file states for each
+    # estimated parameter it keeps the prior sigma the smoother used, so its sigma blocks are complete
+    for n, v in verdicts.items():
+        if n not in new_sd and n not in factory.sd and v.prior_sd is not None and np.isfinite(v.prior_sd):
+            new_sd[n] = float(v.prior_sd)
     obs_dict = {n: v.to_dict() for n, v in verdicts.items()}
     prov = dict(provenance) if provenance is not None else new_provenance("refined")
     prov.setdefault("solver", {k: solver.get(k) for k in ("iterations", "initial_error", "final_error",

@@ -15,7 +15,12 @@ smoother:
    factory value, and the whole combination would be attributed to this one parameter (the
    accelerometer z scale factor against the z bias: ``g * ds_z + db_z`` is what a level drive sees).
    Correlations between two parameters that both pass 1 are harmless (both change together, as
-   estimated) and are only reported.
+   estimated) and are only reported, up to:
+3. **A pair that trades off.**  Two parameters that both pass 1 but are correlated beyond
+   ``max_pair_correlation`` in magnitude (default 0.99) are both *not refined*: the drive determined
+   their combination, not either one (the real rtklib drive: accelerometer z bias -53 mg and z scale
+   +66,500 ppm at correlation -0.9999, each absurd, their sum +13 mg right); the file keeps the factory
+   values of both and says so.
 
 Every parameter gets a :class:`Verdict` with the reason in words ("sd ratio 0.93: not observable on
 this drive", "correlated -0.97 with accel_bias_z_mg (not observable)"), its sigma ratio and its
@@ -51,12 +56,14 @@ class GatingRule:
     ----------
     max_sd_ratio : float  posterior/prior sigma above this: not observable
     max_abs_correlation : float  |correlation| above this with a non-observable parameter: not refined
+    max_pair_correlation : float  |correlation| above this between two observable parameters: neither refined
     correlations_listed : int  strongest partners named per parameter
     """
 
     max_sd_ratio: float = 0.5
     max_abs_correlation: float = 0.9
     correlations_listed: int = 3
+    max_pair_correlation: float = 0.99
 
     @classmethod
     def from_config(cls, config: Mapping[str, Any] | None) -> "GatingRule":
@@ -68,7 +75,8 @@ class GatingRule:
             section = dict(section["calibration_output"] or {})
         rule = cls(max_sd_ratio=float(section.get("max_sd_ratio", cls.max_sd_ratio)),
                    max_abs_correlation=float(section.get("max_abs_correlation", cls.max_abs_correlation)),
-                   correlations_listed=int(section.get("correlations_listed", cls.correlations_listed)))
+                   correlations_listed=int(section.get("correlations_listed", cls.correlations_listed)),
+                   max_pair_correlation=float(section.get("max_pair_correlation", cls.max_pair_correlation)))
         if not (rule.max_sd_ratio > 0.0 and 0.0 <= rule.max_abs_correlation <= 1.0 and rule.correlations_listed >= 0):
             raise Bins500Error(f"smoother.calibration_output: bad gate thresholds {rule}")
         return rule
@@ -163,10 +171,16 @@ def gate(names: Sequence[str], covariance: np.ndarray, prior_sd: Sequence[float]
             observable = False
         else:
             blockers = [j for j in order if not step1[j] and abs(corr[i, j]) > rule.max_abs_correlation]
+            partners = [j for j in order if step1[j] and abs(corr[i, j]) > rule.max_pair_correlation]
             if blockers:
                 j = blockers[0]
                 reason = (f"correlated {corr[i, j]:+.2f} with {names[j]} (not observable; sd ratio "
                           f"{ratio[i]:.2f} of the combination)")
+                observable = False
+            elif partners:
+                j = partners[0]
+                reason = (f"trades off with {names[j]} (correlation {corr[i, j]:+.4f}): the drive determined "
+                          f"their combination, not either one")
                 observable = False
             else:
                 reason = f"observable: sd ratio {ratio[i]:.2f}"

@@ -108,6 +108,18 @@ def test_gate_keeps_correlated_pair_of_observables():
     assert v["a"].observable and v["b"].observable
 
 
+def test_gate_rejects_a_pair_that_trades_off():
+    """The rtklib signature: z bias and z scale both 'observable' alone, correlated -0.9999."""
+    names = ["accel_bias_z_mg", "accel_scale_z_ppm", "gyro_bias_x_dph"]
+    prior = np.array([20.0, 20000.0, 1.0])
+    sd = np.array([9.8, 9662.0, 0.1])
+    corr = np.array([[1.0, -0.9999, 0.0], [-0.9999, 1.0, 0.0], [0.0, 0.0, 1.0]])
+    v = gate(names, corr * np.outer(sd, sd), prior, GatingRule())
+    assert not v["accel_bias_z_mg"].observable and not v["accel_scale_z_ppm"].observable
+    assert "trades off with accel_scale_z_ppm" in v["accel_bias_z_mg"].reason
+    assert v["gyro_bias_x_dph"].observable
+
+
 def test_bias_mean_sd_limits():
     s, tau = 0.01, 1800.0
     assert bias_mean_sd(s, tau, 1e-3 * tau) == pytest.approx(s, rel=1e-3)
@@ -321,3 +333,26 @@ def test_unit_seed_keeps_the_unit_and_changes_the_noise():
         assert a.meta.true_sensor_errors["calibration"][triad] != c.meta.true_sensor_errors["calibration"][triad]
     assert not np.array_equal(a.imu.to_numpy(), b.imu.to_numpy())
     assert np.array_equal(c.imu.to_numpy(), d.imu.to_numpy())  # default: the unit follows the seed
+
+
+def test_factory_file_without_sigmas(tmp_path):
+    """Imported recordings carry a sigma-free identity calibration: the refined file is still complete."""
+    from bins500_graph.calibration import Calibration
+    from bins500_graph.calibration_file import save_calibration
+    from bins500_graph.commands.calibrate import run
+
+    rec = simulate("figure8", duration_s=300.0, align_s=60.0, imu_rate_hz=100.0, seed=2)
+    path = tmp_path / "f8.mcap"
+    write_recording(path, rec)
+    factory = tmp_path / "factory.yaml"
+    save_calibration(Calibration(unit_serial="NO-SD"), factory)
+    run(recording=path, calib=factory, output=tmp_path / "refined.yaml", config=None, force=False,
+        out=tmp_path / "run", json_out=False)
+    refined = load_calibration(tmp_path / "refined.yaml")
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    for name, entry in summary["calibration"].items():
+        if "_temp_" not in name:
+            assert name in refined.sd and np.isfinite(refined.sd[name]) and refined.sd[name] > 0, name
+        if entry["observable"]:  # the summary and the file state the same (posterior) sigma
+            assert entry["sd"] == pytest.approx(refined.sd[name])
+    assert any(e["observable"] for e in summary["calibration"].values())
