@@ -39,7 +39,8 @@ def main() -> None:
     from bins500_graph.prefilter import prefilter
     from bins500_graph.replay import truth_state_at
     from bins500_graph.sim.simulate import simulate
-    from bins500_graph.strapdown import integrate
+    from bins500_graph.recording import DTHETA_COLUMNS, DV_COLUMNS
+    from bins500_graph.strapdown import METHOD_IDS, NAV_SIZE, integrate, propagate
 
     if not REC.exists():
         write_recording(REC, simulate("demo", duration_s=3600.0, imu_rate_hz=1000.0, seed=0), overwrite=True)
@@ -50,13 +51,22 @@ def main() -> None:
     warm = rec.imu.iloc[:20000]
     integrate(prefilter(warm, cal, {}).imu, nav0, "two_sample", t_start=t0)  # compile / warm the caches
     rows = []
+    table_s = []
     for _ in range(args.repeat):
         start = time.perf_counter()
         pre = prefilter(rec.imu, cal, {}, rec.temperature)
         mid = time.perf_counter()
-        integrate(pre.imu, nav0, "two_sample", t_start=t0)
+        imu = pre.imu
+        dtheta = np.ascontiguousarray(imu[list(DTHETA_COLUMNS)].to_numpy())
+        dv = np.ascontiguousarray(imu[list(DV_COLUMNS)].to_numpy())
+        dt = np.ascontiguousarray(imu["dt"].to_numpy())
+        out = np.empty((len(dt), NAV_SIZE))
+        propagate(nav0, dtheta, dv, dt, METHOD_IDS["two_sample"], np.zeros(3), np.zeros(3), out)
         end = time.perf_counter()
         rows.append((mid - start, end - mid, end - start))
+        t_tab = time.perf_counter()
+        integrate(imu, nav0, "two_sample", t_start=t0)
+        table_s.append(time.perf_counter() - t_tab)
     best = min(rows, key=lambda r: r[2])
     n = len(rec.imu)
     text = "\n".join([
@@ -70,10 +80,13 @@ def main() -> None:
         "| stage | wall time [s] (best of %d) |" % args.repeat,
         "|---|---:|",
         f"| prefilter (check, repair, calibration) | {best[0]:.2f} |",
-        f"| two-sample strapdown (`integrate`, with Euler-angle output table) | {best[1]:.2f} |",
+        f"| two-sample strapdown (compiled `propagate` over the whole drive) | {best[1]:.2f} |",
         f"| **total** | **{best[2]:.2f}** |",
         "",
         "All runs (prefilter, strapdown, total): " + "; ".join(f"{a:.2f}, {b:.2f}, {c:.2f}" for a, b, c in rows),
+        "",
+        f"For comparison, `strapdown.integrate` (the same kernel plus a pandas trajectory table with Euler "
+        f"angles for every sample): best {min(table_s):.2f} s.",
         "",
     ])
     OUT.mkdir(exist_ok=True)

@@ -110,6 +110,20 @@ def import_ros2(
          installation=installation, output=output, force=force)
 
 
+@import_app.command("onav")
+def import_onav(
+    folder: Optional[Path] = typer.Argument(None, help="HGuide n380 drive folder (n380-imu-nav.csv[.zip], ...)."),
+    drive: Optional[str] = typer.Option(None, help="A drive of the installed onavdata package, by folder name."),
+    installation: Optional[Path] = typer.Option(None, help="Installation YAML (mounting, lever arm)."),
+    reference: Optional[Path] = typer.Option(None, help="Also write the unit's own solution (.parquet)."),
+    output: Path = typer.Option(..., "-o", "--output"),
+    force: bool = typer.Option(False, help="Overwrite an existing output."),
+):
+    """Import a Honeywell HGuide n380 drive as published in the onavdata package."""
+    _run("import_onav", folder=folder, drive=drive, installation=installation, reference=reference,
+         output=output, force=force)
+
+
 @app.command()
 def info(
     recording: Path = typer.Argument(..., help="Recording (.mcap)."),
@@ -162,10 +176,11 @@ def evaluate(
     period: Optional[float] = typer.Option(None, help="Outage period [s]."),
     out: Path = typer.Option(..., "--out"),
     json_out: bool = typer.Option(False, "--json"),
+    smoother: bool = typer.Option(True, "--smoother/--no-smoother", help="Also run the smoothed half."),
 ):
     """Run the outage protocol for the forward (and smoothed) solutions."""
     _run("evaluate", recording=recording, calib=calib, config=config, model=model, outage=outage,
-         period=period, out=out, json_out=json_out)
+         period=period, out=out, json_out=json_out, smoother=smoother)
 
 
 @app.command()

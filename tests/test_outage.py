@@ -42,15 +42,20 @@ def test_windows_merging_with_natural_gaps_are_skipped():
 
 
 def test_evaluate_command_writes_summary(tmp_path):
-    from bins500_graph.commands import evaluate as evaluate_command
+    """``bins500 evaluate --no-smoother``: the forward half only, ``smoothed: null``."""
+    from typer.testing import CliRunner
+
+    from bins500_graph.cli import app
     from bins500_graph.io.mcap_format import write_recording
     from bins500_graph.sim.simulate import simulate
 
     rec = simulate("figure8", duration_s=900.0, align_s=120.0, imu_rate_hz=100.0, seed=4)
     path = write_recording(tmp_path / "drive.mcap", rec)
     out = tmp_path / "run"
-    evaluate_command.run(recording=path, calib=None, config=None, model="phi", outage=30.0, period=90.0,
-                         out=out, json_out=False)
+    result = CliRunner().invoke(app, ["evaluate", str(path), "--outage", "30", "--period", "90", "--no-smoother",
+                                      "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    assert "30 s" in result.output and "forward" in result.output  # the printed outage table
     summary = json.loads((out / "summary.json").read_text())
     assert summary["reference"] == "truth"
     assert set(summary["forward"]) >= {"pos_rms_h_m", "vel_rms_h_mps", "heading_rms_deg", "outage"}
@@ -62,6 +67,8 @@ def test_evaluate_command_writes_summary(tmp_path):
     details = json.loads((out / "evaluate_outages.json").read_text())
     assert len(details["30"]["max_h_error_m"]) >= 6
     assert (out / "forward_trajectory.parquet").exists()
+    assert not (out / "smoothed_trajectory.parquet").exists()
+    assert details["30"]["smoothed"] is None
 
 
 def test_evaluate_rejects_unknown_model(tmp_path):
@@ -71,3 +78,19 @@ def test_evaluate_rejects_unknown_model(tmp_path):
     with pytest.raises(Bins500Error):
         evaluate_command.run(recording=tmp_path / "x.mcap", calib=None, config=None, model="bins500-17",
                              outage=None, period=None, out=tmp_path / "run")
+
+
+def test_outage_table_text():
+    from bins500_graph.commands.evaluate import outage_table
+
+    text = outage_table({"reference": "truth", "forward": {"outage": {"60": 0.9, "30": 0.6}, "pos_rms_h_m": 0.2,
+                                                           "vel_rms_h_mps": 0.01, "heading_rms_deg": 0.1},
+                         "smoothed": {"outage": {"60": 0.18, "30": 0.15}, "pos_rms_h_m": 0.05,
+                                      "vel_rms_h_mps": None, "heading_rms_deg": None}})
+    lines = text.splitlines()
+    assert "vs truth" in lines[0]
+    assert lines[2].split()[:2] == ["30", "s"] and lines[3].split()[:2] == ["60", "s"]  # sorted by length
+    assert lines[3].split()[-1] == "0.20"  # smoothed / forward
+    assert "smoothed GNSS-aided RMS: horizontal 0.050 m" in text
+    none = outage_table({"reference": "gnss", "forward": {"outage": {"30": 1.0}}, "smoothed": None})
+    assert none.splitlines()[2].split()[-1] == "-"

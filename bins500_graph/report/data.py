@@ -199,11 +199,14 @@ def load_run(run_dir: str | os.PathLike, *, recording: Any = None, load_recordin
 
 
 def _applied_calibration(data: RunData):
-    """The calibration the run's prefilter applied: the named file, else the factory snapshot."""
+    """The calibration the run's prefilter applied: the named file (a calibrate run's parent), else the
+    factory snapshot."""
     from bins500_graph.calibration import Calibration
     from bins500_graph.calibration_file import calibration_from_dict, load_calibration
 
     named = data.summary.get("calibration_file")
+    if isinstance(named, dict):  # a calibrate run: {parent, parent_sha256, refined, refined_sha256}
+        named = named.get("parent")
     if named and named != "factory snapshot" and Path(named).exists():
         try:
             return load_calibration(named)

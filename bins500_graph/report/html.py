@@ -190,6 +190,13 @@ def _spans(modes: pd.DataFrame | None, names: tuple[str, ...]) -> list[tuple[flo
     return [(float(r.t_start_s), float(r.t_end_s), str(r.mode)) for r in modes.itertuples() if r.mode in names]
 
 
+def _calibration_file_text(value) -> str:
+    """``summary["calibration_file"]``: a path (forward/evaluate) or a calibrate run's {parent, refined, ...}."""
+    if isinstance(value, dict):
+        return f"{value.get('parent')} (refined file written: {value.get('refined')})"
+    return str(value)
+
+
 def build_html(data: rd.RunData) -> str:
     """The whole report page of one run (see the module docstring)."""
     from bins500_graph.report import figures as fg
@@ -407,7 +414,7 @@ def build_html(data: rd.RunData) -> str:
             ("command line", " ".join(map(str, prov.get("argv", []))) or None),
             ("run created (UTC)", prov.get("created_utc")), ("run software", prov.get("software")),
             ("python / platform", f"{prov.get('python', '?')} / {prov.get('platform', '?')}"),
-            ("calibration applied", s.get("calibration_file", "factory snapshot")),
+            ("calibration applied", _calibration_file_text(s.get("calibration_file", "factory snapshot"))),
             ("state set", s.get("state_set") or data.forward_info.get("state_set")),
             ("reference of the errors", ref),
             ("time system of t0", f"{data.time_system}, t0_ns = {data.t0_ns}"),

@@ -54,7 +54,7 @@ solver:
   max_iterations: 30
   lambda_initial: 1.0e-9             # DESIGN pitfall 3: small initial damping converges fastest
   lambda_factor: 10.0
-  lambda_max: 1.0e10
+  lambda_max: 1.0e+10
   relative_error_tol: 1.0e-6         # stop when the error falls by less than this fraction
   absolute_error_tol: 1.0e-3         # ... or by less than this (0.5 chi-square units)
   step_tol: 1.0e-10                  # stop when the scaled step norm falls below this
@@ -62,6 +62,7 @@ covariance: true                     # marginal sigmas of trajectory, biases, ca
 calibration_output:                  # bins500 calibrate (bins500_graph/observability.py, docs/calibration-output.md)
   max_sd_ratio: 0.5                  # posterior/prior sigma above this: not observable on this drive
   max_abs_correlation: 0.9           # |correlation| above this with a non-observable parameter: not refined
+  max_pair_correlation: 0.99         # |correlation| above this between two observable ones: neither refined
   correlations_listed: 3             # strongest correlation partners named per parameter
   gyro_bias_instability_dph: 0.01    # in-run bias instability (Gauss-Markov sigma): its drive mean is
   gyro_bias_instability_tau_s: 1800.0  # added to the refined bias sigma (the constant part is what
@@ -80,6 +81,7 @@ _schema:
   solver.max_iterations: {min: 1}
   calibration_output.max_sd_ratio: {min: 0.0}
   calibration_output.max_abs_correlation: {min: 0.0, max: 1.0}
+  calibration_output.max_pair_correlation: {min: 0.0, max: 1.0}
   calibration_output.correlations_listed: {min: 0}
   calibration_output.gyro_bias_instability_dph: {min: 0.0}
   calibration_output.gyro_bias_instability_tau_s: {min: 0.0}

@@ -1,0 +1,155 @@
+"""The smoothed half of the outage protocol: ``bins500 evaluate`` with the smoother on a short drive.
+
+A short simulated urban drive (100 Hz IMU, 1 Hz GNSS) is written to MCAP and replayed by the
+``evaluate`` command with the smoother on.  Checked: the summary layout (DESIGN.md keys, forward and
+smoothed side by side), the smoothed outage metric below the forward one, one pattern recomputed by
+hand with an independent geodesy (pymap3d geodetic -> ENU against the simulator's truth) from the
+smoother run with the same mask, the run folder readable by the report, and the GNSS reference on a
+copy of the drive without truth.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+
+pytestmark = pytest.mark.xdist_group("evaluate_smoothed")
+
+OUTAGE_S, PERIOD_S = 30.0, 90.0
+
+
+@pytest.fixture(scope="module")
+def drive(tmp_path_factory):
+    from bins500_graph.io.mcap_format import write_recording
+    from bins500_graph.sim.simulate import simulate
+
+    root = tmp_path_factory.mktemp("evaluate_smoothed")
+    rec = simulate("demo", duration_s=660.0, align_s=120.0, imu_rate_hz=100.0, seed=11)
+    path = write_recording(root / "drive.mcap", rec)
+    return root, path, rec
+
+
+@pytest.fixture(scope="module")
+def run_dir(drive):
+    from bins500_graph.commands import evaluate as evaluate_command
+
+    root, path, _ = drive
+    out = root / "run"
+    evaluate_command.run(recording=path, calib=None, config=None, model="phi", outage=OUTAGE_S, period=PERIOD_S,
+                         out=out, json_out=False, smoother=True, quiet=True)
+    return out
+
+
+def test_summary_layout_and_smoothed_below_forward(run_dir):
+    summary = json.loads((run_dir / "summary.json").read_text())
+    keys = {"pos_rms_h_m", "vel_rms_h_mps", "heading_rms_deg", "outage"}
+    assert set(summary["forward"]) == keys and set(summary["smoothed"]) == keys
+    assert summary["reference"] == "truth"
+    assert set(summary["consistency"]) == {"forward_nees_mean", "smoothed_nees_mean", "nis_mean"}
+    assert summary["consistency"]["smoothed_nees_mean"] is not None
+    f, s = summary["forward"]["outage"]["30"], summary["smoothed"]["outage"]["30"]
+    assert 0.0 < s < f, (f, s)
+    assert summary["smoothed"]["pos_rms_h_m"] < summary["forward"]["pos_rms_h_m"]
+    assert set(summary["timing_s"]) >= {"read", "prefilter", "forward", "smoother", "total"}
+    assert summary["timing_s"]["smoother"] > 0.0
+    assert summary["solver"]["ok"] is True and "smoother_errors" not in summary
+    details = json.loads((run_dir / "evaluate_outages.json").read_text())["30"]
+    maxima_s = details["smoothed"]["max_h_error_m"]
+    assert len(maxima_s) == len(details["max_h_error_m"]) == len(details["windows"]) >= 6
+    assert np.sqrt(np.mean(np.square(maxima_s))) == pytest.approx(s, rel=1e-9)
+    for name in ("forward_trajectory", "smoothed_trajectory", "smoothed_sensor_errors", "smoothed_residuals",
+                 "solver_log"):
+        assert (run_dir / f"{name}.parquet").exists(), name
+
+
+def test_one_pattern_recomputed_independently(drive, run_dir):
+    """First pattern: forward + smoother with the same mask, max error vs truth through pymap3d ENU."""
+    import pymap3d
+
+    from bins500_graph.calibrate import forward_initial
+    from bins500_graph.config import load_config
+    from bins500_graph.filter.forward import run_forward
+    from bins500_graph.prefilter import prefilter
+    from bins500_graph.calibration_file import calibration_from_dict
+    from bins500_graph.smoother import smooth
+
+    _, _, rec = drive
+    details = json.loads((run_dir / "evaluate_outages.json").read_text())["30"]
+    windows = [tuple(w) for w in details["windows"]]
+    # the unshifted pattern: windows on the grid of the first one (the first len(pattern) entries)
+    first = windows[0][0]
+    pattern = [w for w in windows if abs(((w[0] - first) / PERIOD_S) - round((w[0] - first) / PERIOD_S)) < 1e-9]
+    n = len(pattern)
+    assert windows[:n] == pattern
+    t_gnss = rec.gnss.index.to_numpy(float)
+    keep = np.ones(len(t_gnss), bool)
+    for a, b in pattern:
+        keep &= ~((t_gnss > a) & (t_gnss <= b))
+    cfg = load_config()
+    factory = calibration_from_dict(rec.meta.factory_calibration)
+    fwd = run_forward(rec, cfg, factory, gnss_mask=keep)
+    imu = prefilter(rec.imu, factory, cfg.get("prefilter"), rec.temperature).imu
+    sm = smooth(rec, imu, forward_initial(fwd), cfg, factory, gnss_mask=keep)
+    traj = sm.trajectory
+    t = traj.index.to_numpy(float)
+    tt = rec.truth.index.to_numpy(float)
+    lat_t = np.interp(t, tt, rec.truth["lat"].to_numpy())
+    lon_t = np.interp(t, tt, rec.truth["lon"].to_numpy())
+    h_t = np.interp(t, tt, rec.truth["h"].to_numpy())
+    e, nn, _ = pymap3d.geodetic2enu(np.degrees(traj["lat"].to_numpy()), np.degrees(traj["lon"].to_numpy()),
+                                    traj["h"].to_numpy(), np.degrees(lat_t), np.degrees(lon_t), h_t, deg=True)
+    err = np.hypot(e, nn)
+    expected = [float(np.max(err[(t > a) & (t <= b)])) for a, b in pattern]
+    np.testing.assert_allclose(details["smoothed"]["max_h_error_m"][:n], expected, rtol=2e-3, atol=2e-3)
+
+
+def test_report_draws_the_smoothed_figures(run_dir):
+    import re
+
+    from bins500_graph.report import write_report
+
+    html_path, _ = write_report(run_dir)
+    page = html_path.read_text()
+    assert "This run has no smoothed solution" not in page
+    for name in ("separation", "residual_hist", "solver_log"):
+        m = re.search(rf'<figure id="fig-{name}">.*?</figcaption>', page, re.S)
+        assert m is not None, name
+        assert "(not in this run)" not in m.group(0), name
+    assert "Solver log: not in this run" not in page
+    # the outage table shows both columns with the summary's numbers
+    summary = json.loads((run_dir / "summary.json").read_text())
+    for block in ("forward", "smoothed"):
+        assert f">{summary[block]['outage']['30']:.3f}<" in page, block
+
+
+def test_gnss_reference_without_truth(drive):
+    from bins500_graph.evaluate import evaluate
+
+    _, _, rec = drive
+    no_truth = dataclasses.replace(rec, truth=None)
+    res = evaluate(no_truth, None, None, outage_s=60.0, period_s=180.0, smoothed=True)
+    assert res["reference"] == "gnss"
+    assert res["details"]["60"]["smoothed"]["errors"] == []
+    f, s = res["forward"]["outage"]["60"], res["smoothed"]["outage"]["60"]
+    assert np.isfinite(f) and np.isfinite(s) and 0.0 < s < f, (f, s)
+    assert res["smoothed"]["vel_rms_h_mps"] is None and res["consistency"]["smoothed_nees_mean"] is None
+
+
+@pytest.mark.slow
+def test_demo_drive_smoothed_60s_at_most_quarter_of_forward(tmp_path):
+    """Issue 5 item 6 on the demo drive (30 min at 1 kHz): smoothed 60 s-outage metric <= 0.25 x forward.
+
+    Measured 2026-12-12: forward 0.817 m, smoothed 0.160 m (ratio 0.20); about 70 s of CPU.
+    """
+    from bins500_graph.evaluate import evaluate
+    from bins500_graph.io.mcap_format import read_recording
+    from bins500_graph.sim.simulate import ensure_demo_recording
+
+    rec = read_recording(ensure_demo_recording())
+    res = evaluate(rec, None, None, outage_s=60.0, period_s=180.0, smoothed=True)
+    f, s = res["forward"]["outage"]["60"], res["smoothed"]["outage"]["60"]
+    assert res["reference"] == "truth" and len(res["details"]["60"]["windows"]) >= 15
+    assert s <= 0.25 * f, (f, s)

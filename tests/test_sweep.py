@@ -1,0 +1,289 @@
+"""Variant sweeps: the matrix, the local pool against a real Dask cluster on loopback (equal metrics),
+the prefilter cache against the uncached pipeline, failed variants, re-runs that skip finished work,
+``kill -9`` in the middle of a sweep, and the comparison report.
+
+The drive is a short simulated figure-8 written to a real MCAP file in a fixture.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from bins500_graph.errors import Bins500Error
+
+OUTAGE = {"length_s": 30, "period_s": 90}
+METRICS = ("forward_pos_rms_h_m", "forward_vel_rms_h_mps", "forward_heading_rms_deg", "forward_outage_30_m",
+           "forward_nees_mean", "nis_mean")
+
+
+def _write_matrix(path: Path, content: dict) -> Path:
+    import yaml
+
+    path.write_text(yaml.safe_dump(content, sort_keys=False))
+    return path
+
+
+@pytest.fixture(scope="module")
+def drive(tmp_path_factory):
+    from bins500_graph.io.mcap_format import write_recording
+    from bins500_graph.sim.simulate import simulate
+
+    folder = tmp_path_factory.mktemp("sweep")
+    rec = simulate("figure8", duration_s=150.0, align_s=30.0, imu_rate_hz=100.0, seed=3)
+    return write_recording(folder / "f8.mcap", rec)
+
+
+@pytest.fixture(scope="module")
+def matrix(drive):
+    return _write_matrix(drive.parent / "matrix.yaml", {
+        "recordings": [drive.name],
+        "axes": {"imu_rate_hz": [100, 50], "drift_model_scale": [1.0, 10.0]},
+        "variants": [{"state_set": "nav99"}],  # invalid value: this variant fails, the others run
+        "outage": OUTAGE,
+    })
+
+
+@pytest.fixture(scope="module")
+def local_run(matrix):
+    from bins500_graph.sweep import run_sweep
+
+    out = matrix.parent / "local"
+    return run_sweep(matrix, out, workers=2)
+
+
+# ------------------------------------------------------------------------------------------------
+# the matrix
+
+def test_matrix_product_aliases_and_explicit_variants(matrix):
+    from bins500_graph.sweep import load_matrix
+
+    m = load_matrix(matrix)
+    assert len(m.variants) == 5
+    assert m.variants[0].overrides == {"strapdown.imu_rate_hz": 100, "filter.drift_model.drift_model_scale": 1.0}
+    assert m.variants[-1].overrides == {"filter.state_set": "nav99"}
+    assert m.axis_names == ("imu_rate_hz", "drift_model_scale", "state_set")
+    assert m.outages == ((30.0, 90.0),)
+
+
+def test_matrix_dotted_keys_prefilter_and_smoother_axes(drive):
+    from bins500_graph.sweep import build_tasks, load_matrix
+
+    path = _write_matrix(drive.parent / "m_dotted.yaml", {
+        "recordings": [drive.name], "base": {"filter": {"state_set": "nav15"}},
+        "axes": {"filter.noise.gyro_arw_deg_rth": [0.002, 0.004], "prefilter": [{}, {"enabled": False}],
+                 "smoother": [False, True], "keyframe_interval_s": [1.0], "method": ["rate"]},
+        "outage": {"length_s": 30}})
+    m = load_matrix(path)
+    assert len(m.variants) == 8
+    assert m.outages == ((30.0, 90.0),)
+    assert {v.smoothed for v in m.variants} == {False, True}
+    tasks = build_tasks(m)
+    cfgs = [t.config for t in tasks]
+    assert all(c["filter"]["state_set"] == "nav15" and c["strapdown"]["method"] == "rate" for c in cfgs)
+    assert {c["prefilter"]["enabled"] for c in cfgs} == {True, False}
+    assert {c["filter"]["noise"]["gyro_arw_deg_rth"] for c in cfgs} == {0.002, 0.004}
+    assert len({t.variant_hash for t in tasks}) == 8  # the smoother flag is part of the hash
+
+
+@pytest.mark.parametrize("axes, word", [({"imu_rate": [100]}, "imu_rate"),
+                                        ({"filter.noise.gyro_arw": [1.0]}, "filter.noise.gyro_arw")])
+def test_unknown_axis_is_one_line_naming_file_and_key(drive, axes, word):
+    from bins500_graph.sweep import load_matrix
+
+    path = _write_matrix(drive.parent / "m_bad.yaml", {"recordings": [drive.name], "axes": axes})
+    with pytest.raises(Bins500Error) as err:
+        load_matrix(path)
+    msg = str(err.value)
+    assert "\n" not in msg and str(path) in msg and repr(word) in msg
+
+
+def test_cli_rejects_unknown_axis_with_exit_code(drive, tmp_path):
+    from typer.testing import CliRunner
+
+    from bins500_graph.cli import app
+
+    path = _write_matrix(drive.parent / "m_cli_bad.yaml", {"recordings": [drive.name], "axes": {"rate": [1]}})
+    res = CliRunner().invoke(app, ["sweep", str(path), "--out", str(tmp_path / "s")])
+    assert res.exit_code == 2
+    assert "unknown axis 'rate'" in res.output and str(path) in res.output
+
+
+# ------------------------------------------------------------------------------------------------
+# the local pool
+
+def test_local_sweep_tables_failed_variant_and_files(local_run, matrix):
+    out = local_run.out_dir
+    csv = pd.read_csv(out / "results.csv")
+    pq = pd.read_parquet(out / "results.parquet")
+    assert len(csv) == len(pq) == 5
+    ok = pq[pq["status"] == "ok"]
+    failed = pq[pq["status"] == "failed"]
+    assert len(ok) == 4 and len(failed) == 1
+    assert "nav99" in failed["error"].iloc[0] and "matrix.yaml" in failed["error"].iloc[0]
+    for col in (*METRICS, "imu_rate_hz", "drift_model_scale", "state_set", "cpu_s", "wall_s",
+                "recording_sha256", "variant_hash"):
+        assert col in pq.columns
+    assert np.all(np.isfinite(ok[list(METRICS)].to_numpy(float)))
+    assert set(ok["imu_rate_used_hz"]) == {100.0, 50.0}
+    assert (ok["n_outages_30"] >= 1).all()
+    assert (pq["recording_sha256"].str.len() == 64).all()
+    for key in ok["key"]:
+        traj = pd.read_parquet(out / "variants" / key / "forward_trajectory.parquet")
+        assert {"lat", "lon", "vel_n", "vel_e"} <= set(traj.columns)
+        row = json.loads((out / "variants" / f"{key}.json").read_text())
+        assert row["status"] == "ok" and row["config"]["filter"]["state_set"] == "scale_misalign27"
+    page = (out / "report.html").read_text()
+    assert 'id="fig-mistuning"' in page and "data:image/png;base64," in page
+    assert "Best variant per metric" in page and "http://" not in page and "https://" not in page
+
+
+def test_cached_prefilter_equals_uncached_pipeline(local_run, drive):
+    """The shared prefiltered/decimated increments give the metrics of the plain pipeline."""
+    from bins500_graph.calibration_file import calibration_from_dict
+    from bins500_graph.config import load_config
+    from bins500_graph.evaluate import evaluate
+    from bins500_graph.io.mcap_format import read_recording
+
+    table = local_run.table
+    row = table[(table["imu_rate_hz"] == 50.0) & (table["drift_model_scale"] == 10.0)].iloc[0]
+    rec = read_recording(drive)
+    cfg = load_config(overrides={"strapdown.imu_rate_hz": 50.0, "filter.drift_model.drift_model_scale": 10.0})
+    cal = calibration_from_dict(rec.meta.factory_calibration)
+    direct = evaluate(rec, cfg, cal, outage_s=30.0, period_s=90.0)
+    assert row["forward_outage_30_m"] == direct["forward"]["outage"]["30"]
+    assert row["forward_pos_rms_h_m"] == direct["forward"]["pos_rms_h_m"]
+    assert row["forward_nees_mean"] == direct["consistency"]["forward_nees_mean"]
+
+
+def test_rerun_skips_done_and_recomputes_missing(local_run, matrix):
+    from bins500_graph.sweep import run_sweep
+
+    out = local_run.out_dir
+    before = pd.read_parquet(out / "results.parquet")
+    again = run_sweep(matrix, out, workers=0)
+    assert again.n_skipped == 4 and again.n_run == 1  # only the failed (invalid) variant is retried
+    # remove one result and leave a torn temporary file and a corrupt JSON behind: both re-run
+    victim, corrupt = before[before["status"] == "ok"]["key"].iloc[:2]
+    (out / "variants" / f"{victim}.json").unlink()
+    (out / "variants" / f"{corrupt}.json").write_text('{"schema": 1, "key": "')
+    (out / "variants" / f".{victim}.json.abc.tmp").write_text("{")
+    third = run_sweep(matrix, out, workers=0)
+    assert third.n_run == 3 and third.n_skipped == 2
+    assert not list((out / "variants").glob(".*.tmp"))
+    after = pd.read_parquet(out / "results.parquet")
+    cols = ["key", *METRICS]
+    pd.testing.assert_frame_equal(before[cols].sort_values("key").reset_index(drop=True),
+                                  after[cols].sort_values("key").reset_index(drop=True))
+
+
+# ------------------------------------------------------------------------------------------------
+# Dask on loopback
+
+def test_dask_cluster_metrics_equal_local(local_run, matrix):
+    distributed = pytest.importorskip("distributed")
+    from bins500_graph.sweep import run_sweep
+
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
+                                  dashboard_address=None) as cluster:
+        outcome = run_sweep(matrix, matrix.parent / "dask", scheduler=cluster.scheduler_address)
+    assert outcome.executor == "dask" and outcome.workers == 2
+    dask_t = outcome.table.sort_values("key").reset_index(drop=True)
+    local_t = local_run.table.sort_values("key").reset_index(drop=True)
+    assert list(dask_t["key"]) == list(local_t["key"])
+    assert list(dask_t["status"]) == list(local_t["status"])
+    ok = dask_t["status"] == "ok"
+    for col in (*METRICS, "n_outages_30", "t_nav_start_s"):
+        assert dask_t.loc[ok, col].tolist() == local_t.loc[ok, col].tolist(), col  # exactly equal
+    assert dask_t.loc[ok, "worker"].str.split(":").str[1].nunique() >= 1
+
+
+# ------------------------------------------------------------------------------------------------
+# kill -9
+
+def test_kill9_leaves_no_corrupt_result_and_rerun_completes(drive, tmp_path):
+    from bins500_graph.sweep import read_result
+
+    matrix = _write_matrix(drive.parent / "m_kill.yaml", {
+        "recordings": [drive.name], "axes": {"drift_model_scale": [0.1, 1.0, 3.0, 10.0]},
+        "outage": OUTAGE, "workers": 1})
+    out = tmp_path / "killed"
+    cmd = [sys.executable, "-m", "bins500_graph.cli", "sweep", str(matrix), "--out", str(out)]
+    proc = subprocess.Popen(cmd, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    deadline = time.monotonic() + 240.0
+    try:
+        while time.monotonic() < deadline and proc.poll() is None:
+            if len(list((out / "variants").glob("*.json"))) >= 1:
+                break
+            time.sleep(0.02)
+        assert proc.poll() is None, proc.stderr.read().decode()
+        os.killpg(proc.pid, signal.SIGKILL)  # the CLI and its pool worker (same session)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=30)
+    stored = list((out / "variants").glob("*.json"))
+    assert 1 <= len(stored) < 4
+    assert not (out / "results.csv").exists()
+    for path in stored:  # every result file that exists is complete
+        row = read_result(path)
+        assert row is not None and row["status"] == "ok"
+    done = subprocess.run(cmd, capture_output=True, timeout=300)
+    assert done.returncode == 0, done.stderr.decode()
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["n_skipped"] == len(stored) and summary["n_run"] == 4 - len(stored)
+    table = pd.read_csv(out / "results.csv")
+    assert len(table) == 4 and (table["status"] == "ok").all()
+
+
+# ------------------------------------------------------------------------------------------------
+# report pieces
+
+def test_best_variants_rules():
+    from bins500_graph.sweep import best_variants
+
+    table = pd.DataFrame({
+        "recording": ["a", "a", "a", "b", "b", "b"], "variant_hash": ["h1", "h2", "h3"] * 2,
+        "variant": ["v1", "v2", "v3"] * 2, "status": ["ok", "ok", "ok", "ok", "ok", "failed"],
+        "forward_outage_60_m": [1.0, 2.0, 0.1, 1.0, 0.5, np.nan],
+        "forward_nees_mean": [0.5, 1.2, 1.0, 0.5, 1.2, np.nan]})
+    best = {r["metric"]: r for r in best_variants(table)}
+    # v3 failed on recording b: not ranked; v2 mean 1.25 > v1 mean 1.0
+    assert best["forward_outage_60_m"]["best_variant"] == "v1"
+    assert best["forward_outage_60_m"]["best_value"] == pytest.approx(1.0)
+    assert best["forward_nees_mean"]["best_variant"] == "v2"  # |log 1.2| < |log 0.5|
+    assert best["forward_nees_mean"]["rule"] == "closest to 1"
+
+
+def test_plot_functions_label_every_axis_with_unit():
+    from matplotlib.figure import Figure
+
+    from bins500_graph.report.sweep_report import (plot_cost_by_variant, plot_metric_by_variant,
+                                                   plot_velocity_mistuning)
+
+    t = np.arange(0.0, 100.0, 0.1)
+    rng = np.random.default_rng(1)
+    traj = pd.DataFrame({"vel_e": np.sin(t / 10), "vel_n": np.cos(t / 10)}, index=pd.Index(t, name="t_s"))
+    gnss = pd.DataFrame({"vel_e": np.sin(t[::10] / 10) + rng.normal(0, 0.01, 100),
+                         "vel_n": np.cos(t[::10] / 10)}, index=pd.Index(t[::10], name="t_s"))
+    fig = Figure(figsize=(8, 8))
+    axes = fig.subplots(4, 1)
+    plot_velocity_mistuning(axes, {"x1": traj, "x10": traj * 1.01}, gnss, [(40.0, 70.0)])
+    fig2 = Figure()
+    ax_m, ax_c = fig2.subplots(2, 1)
+    values = pd.DataFrame({"value": [0.3, 0.5]}, index=["a", "b"])
+    plot_metric_by_variant(ax_m, values, "forward_outage_60_m", smoothed=pd.Series([0.05, 0.1], index=["a", "b"]))
+    plot_cost_by_variant(ax_c, pd.DataFrame({"cpu_s": [1.0, 2.0], "wall_s": [1.1, 2.2]}, index=["a", "b"]))
+    for ax in [*axes, ax_m, ax_c]:
+        for label in (ax.get_xlabel(), ax.get_ylabel()):
+            assert "[" in label and "]" in label, label
+    assert ax_m.get_xlabel().endswith("[m]")
