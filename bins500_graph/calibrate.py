@@ -385,8 +385,7 @@ def calibrate(rec: Recording, factory: Calibration, config: Mapping[str, Any] | 
     """
     from bins500_graph.calibration_file import PARAMETER_NAMES, flat_parameters, new_provenance
     from bins500_graph.config import load_config
-    from bins500_graph.filter.forward import run_forward
-    from bins500_graph.prefilter import prefilter
+    from bins500_graph.filter.forward import clean_imu, run_forward
     from bins500_graph.smoother import smooth
     from bins500_graph.smoother.graph import SmootherSettings
 
@@ -395,11 +394,12 @@ def calibrate(rec: Recording, factory: Calibration, config: Mapping[str, Any] | 
         cfg = load_config(overrides=cfg) if cfg else load_config()
     timing: dict[str, float] = {}
     t0 = time.perf_counter()
-    imu = prefilter(rec.imu, factory, cfg.get("prefilter"), rec.temperature).imu
+    # one prefilter pass: the forward filter and the smoother navigate on the same increments
+    imu = clean_imu(rec, factory, cfg)
     timing["prefilter"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    fwd = run_forward(rec, cfg, factory, gnss_mask=gnss_mask)
+    fwd = run_forward(rec, cfg, factory, gnss_mask=gnss_mask, imu=imu)
     timing["forward"] = time.perf_counter() - t0
     if on_forward is not None:
         on_forward(fwd)

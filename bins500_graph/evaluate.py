@@ -26,6 +26,7 @@ DESIGN.md, "Outage protocol".
 
 from __future__ import annotations
 
+import functools
 import logging
 import time
 from typing import Any, Mapping
@@ -265,8 +266,8 @@ def evaluate(rec, config: Mapping | None, calibration=None, outage_s: float | No
     Returns ``{"forward": {pos_rms_h_m, vel_rms_h_mps, heading_rms_deg, outage: {"<len_s>": m}},
     "smoothed": {same keys} or None, "consistency": {forward_nees_mean, smoothed_nees_mean, nis_mean},
     "reference", "details", "timing_s", "smoother_errors", "result", "smoothed_result"}``.  ``timing_s`` holds the wall
-    time [s] of all forward runs (``forward``), all smoother runs (``smoother``) and the smoother's
-    prefilter pass (``prefilter_smoother``).  ``result`` is the GNSS-aided
+    time [s] of all forward runs (``forward``), all smoother runs (``smoother``) and the one prefilter
+    pass they all share (``prefilter``).  ``result`` is the GNSS-aided
     :class:`ForwardResult` without outages, ``smoothed_result`` the :class:`SmoothedResult` of the same
     run (None without ``smoothed``).  The smoothed outage metric is the forward one applied to the
     smoother's keyframe trajectory of each masked run.
@@ -278,17 +279,19 @@ def evaluate(rec, config: Mapping | None, calibration=None, outage_s: float | No
     from bins500_graph.filter.forward import run_forward
 
     timing = {"forward": 0.0, "smoother": 0.0}
+    # the prefilter runs once: every forward run of the protocol (and the smoother) navigates on it
     t0 = time.perf_counter()
-    base = run_forward(rec, config, calibration)
+    sm_inputs = _smoother_inputs(rec, config, calibration)
+    timing["prefilter"] = time.perf_counter() - t0
+    run = functools.partial(run_forward, imu=sm_inputs[0])
+    t0 = time.perf_counter()
+    base = run(rec, config, calibration)
     timing["forward"] += time.perf_counter() - t0
     metrics = forward_metrics(base, rec)
-    sm_inputs = sm_base = sm_metrics = None
+    sm_base = sm_metrics = None
     smoother_errors: list[str] = []
     want_smoothed = smoothed
     if smoothed:
-        t0 = time.perf_counter()
-        sm_inputs = _smoother_inputs(rec, config, calibration)
-        timing["prefilter_smoother"] = time.perf_counter() - t0
         t0 = time.perf_counter()
         sm_base = _smooth_masked(rec, sm_inputs, base, None, smoother_errors)
         timing["smoother"] += time.perf_counter() - t0
@@ -305,8 +308,8 @@ def evaluate(rec, config: Mapping | None, calibration=None, outage_s: float | No
         lengths = [(float(outage_s), float(period_s) if period_s is not None else PERIOD_FACTOR * float(outage_s))]
     outage, outage_sm, details = {}, {}, {}
     for length, period in lengths:
-        part = outage_metric(rec, config, calibration, length, period, base.t_nav_start_s, smoothed=smoothed,
-                             smoother_inputs=sm_inputs)
+        part = outage_metric(rec, config, calibration, length, period, base.t_nav_start_s, run=run,
+                             smoothed=smoothed, smoother_inputs=sm_inputs)
         key = f"{length:g}"
         outage[key] = part["max_h_error_rms_m"]
         details[key] = part

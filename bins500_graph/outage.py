@@ -68,7 +68,9 @@ def windows_with_gnss(windows: list[tuple[float, float]], t_gnss_s: np.ndarray, 
     on at least ``min_fraction`` of the rows in the ``before_s`` before it and the ``after_s`` after it.
 
     A protocol outage that merges with one of the drive's own GNSS gaps is longer than its nominal
-    length; it is skipped (and counted) so the metric belongs to the stated outage length.
+    length; it is skipped (and counted) so the metric belongs to the stated outage length.  So is a
+    window with no GNSS at all after it (one that runs into the end of the drive): it is the end of
+    the data, not an outage, and the smoothed solution there has nothing to bridge to.
     """
     t = np.asarray(t_gnss_s, float)
     ok = np.asarray(usable, bool)
@@ -80,6 +82,9 @@ def windows_with_gnss(windows: list[tuple[float, float]], t_gnss_s: np.ndarray, 
             sel = (t > a) & (t <= b)
             if np.any(sel) and np.mean(ok[sel]) < min_fraction:
                 good = False
+        after = (t > end) & (t <= end + after_s)
+        if not np.any(ok[after]):
+            good = False
         (kept if good else skipped).append((start, end))
     return kept, skipped
 

@@ -94,3 +94,16 @@ def test_outage_table_text():
     assert "smoothed GNSS-aided RMS: horizontal 0.050 m" in text
     none = outage_table({"reference": "gnss", "forward": {"outage": {"30": 1.0}}, "smoothed": None})
     assert none.splitlines()[2].split()[-1] == "-"
+
+
+def test_window_running_into_the_end_of_the_drive_is_skipped():
+    """No GNSS after a window: the end of the data, not an outage (nothing for a smoother to bridge to)."""
+    from bins500_graph.outage import windows_with_gnss
+
+    t = np.arange(0.0, 1000.0, 1.0)
+    usable = np.ones_like(t, bool)
+    kept, skipped = windows_with_gnss([(500.0, 560.0), (960.0, 1020.0)], t, usable)
+    assert kept == [(500.0, 560.0)] and skipped == [(960.0, 1020.0)]
+    usable[(t > 560.0)] = False  # the receiver never comes back after the first window
+    kept, skipped = windows_with_gnss([(500.0, 560.0)], t, usable)
+    assert kept == [] and skipped == [(500.0, 560.0)]

@@ -22,7 +22,7 @@ from pathlib import Path
 
 log = logging.getLogger(__name__)
 
-MODELS = ("phi",)
+MODELS = ("phi", "bins500-17")
 
 
 def run(recording: Path, calib: Path | None, config: Path | None, model: str, outage: float | None,
@@ -35,7 +35,7 @@ def run(recording: Path, calib: Path | None, config: Path | None, model: str, ou
     recording : path  MCAP recording
     calib : path, optional  calibration file the prefilter applies (default: the factory snapshot)
     config : path, optional  configuration YAML
-    model : str  filter model (``phi``)
+    model : str or None  filter model (``phi``, ``bins500-17``); None: the configuration's ``filter.model``
     outage, period : float, optional  one pattern [s]; default 30, 60 and 120 s with period 3x
     out : path  run folder
     json_out : bool  print ``summary.json``
@@ -52,15 +52,15 @@ def run(recording: Path, calib: Path | None, config: Path | None, model: str, ou
     from bins500_graph.io.mcap_format import read_recording
     from bins500_graph.run import Timer, recording_summary, to_json, write_json, write_summary
 
-    if model not in MODELS:
-        raise Bins500Error(f"--model {model!r} is not implemented in the forward filter (available: {MODELS})")
+    if model is not None and model not in MODELS:
+        raise Bins500Error(f"unknown --model {model!r} (available: {', '.join(MODELS)})")
     if period is not None and outage is None:
         raise Bins500Error("--period needs --outage")
     out = Path(out)
     timer = Timer()
     with timer("read"):
         rec = read_recording(recording)
-        cfg = load_config(config)
+        cfg = load_config(config, {"filter": {"model": model}})  # None: the file (or default) decides
         cal = load_calibration(calib) if calib is not None else None
     result = evaluate(rec, cfg, cal, outage_s=outage, period_s=period, smoothed=smoother)
     forward_result = result.pop("result")
@@ -71,7 +71,8 @@ def run(recording: Path, calib: Path | None, config: Path | None, model: str, ou
     write_json(out / "evaluate_outages.json", result["details"])
     stage = result["timing_s"]
     timer.timing_s["forward"] = stage["forward"]
-    timer.timing_s["smoother"] = stage["smoother"] + stage.get("prefilter_smoother", 0.0) if smoother else None
+    timer.timing_s["prefilter"] = stage["prefilter"]
+    timer.timing_s["smoother"] = stage["smoother"] if smoother else None
     summary = {
         "command": "evaluate",
         "recording": recording_summary(recording, rec),
@@ -83,7 +84,7 @@ def run(recording: Path, calib: Path | None, config: Path | None, model: str, ou
         "calibration": None,
         "consistency": result["consistency"],
         "reference": result["reference"],
-        "model": model,
+        "model": cfg["filter"]["model"],
         "state_set": forward_result.info.get("state_set"),
     }
     if result["smoother_errors"]:

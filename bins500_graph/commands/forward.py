@@ -54,7 +54,7 @@ def run(recording: Path, config: Path | None, calib: Path | None, model: str, no
     from bins500_graph.evaluate import navigation_errors
     from bins500_graph.outage import rms
 
-    if model not in ("phi", "bins500-17"):
+    if model is not None and model not in ("phi", "bins500-17"):
         raise Bins500Error(f"unknown --model {model!r} (phi or bins500-17)")
     if init not in (None, "truth"):
         raise Bins500Error(f"unknown --init {init!r} (only 'truth')")

@@ -679,7 +679,8 @@ def _var_bounds(lay17: StateLayout, st) -> np.ndarray:
 
 
 def run_forward_17(rec: Recording, config: Mapping[str, Any] | None, calibration: Calibration | None = None, *,
-                   gnss_mask: np.ndarray | None = None, init: str | None = None) -> ForwardResult:
+                   gnss_mask: np.ndarray | None = None, init: str | None = None,
+                   imu: "pd.DataFrame | None" = None) -> ForwardResult:
     """The forward run with the 17-state wander-azimuth model (``filter.model: bins500-17``).
 
     Same parameters, cyclogram, robust updates, outputs and :class:`ForwardResult` columns as
@@ -695,7 +696,10 @@ def run_forward_17(rec: Recording, config: Mapping[str, Any] | None, calibration
     lay_phi = layout(st.state_set)
     lay = layout17(st.state_set)
     cal = fw._calibration_for(rec, calibration)
-    imu, pre_info = fw._clean_imu(rec, cal, config)
+    if imu is None:
+        imu, pre_info = fw._clean_imu(rec, cal, config)
+    else:
+        pre_info = {"prefilter": "given by the caller", "imu_rate_hz": float(1.0 / np.median(imu["dt"]))}
     clock_pre = time.perf_counter()
     t = np.ascontiguousarray(imu.index.to_numpy(dtype=np.float64))
     dt = np.ascontiguousarray(imu["dt"].to_numpy(dtype=np.float64))

@@ -28,7 +28,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.stats import chi2
 
 
 @dataclass
@@ -69,7 +68,10 @@ class RobustUpdater:
     def gates(self, dof: int) -> tuple[float, float]:
         """Chi-square thresholds (inflate, reject) for ``dof`` degrees of freedom."""
         if dof not in self._gates:
-            self._gates[dof] = (float(chi2.ppf(self.p_inflate, dof)), float(chi2.ppf(self.p_reject, dof)))
+            # chi-square quantiles from the inverse survival function (scipy.stats costs ~2 s to import)
+            from scipy.special import chdtri
+
+            self._gates[dof] = (float(chdtri(dof, 1.0 - self.p_inflate)), float(chdtri(dof, 1.0 - self.p_reject)))
         return self._gates[dof]
 
     def update(self, P: np.ndarray, z: np.ndarray, H: np.ndarray, R: np.ndarray, kind: str,

@@ -424,7 +424,8 @@ def _update(flt: _Filter, upd: RobustUpdater, mon: ConsistencyMonitor, rec: _Rec
 
 
 def run_forward(rec: Recording, config: Mapping[str, Any] | None, calibration: Calibration | None = None, *,
-                gnss_mask: np.ndarray | None = None, init: str | None = None) -> ForwardResult:
+                gnss_mask: np.ndarray | None = None, init: str | None = None,
+                imu: pd.DataFrame | None = None) -> ForwardResult:
     """Run the forward filter over a recording.
 
     Parameters
@@ -439,6 +440,10 @@ def run_forward(rec: Recording, config: Mapping[str, Any] | None, calibration: C
         False removes a GNSS row (the outage protocol).
     init : {None, "truth"}
         ``"truth"`` starts the navigation from the true state at the first truth sample (no alignment).
+    imu : DataFrame, optional
+        The prefiltered, calibrated (and decimated) increments of this recording with this
+        calibration and configuration, as :func:`clean_imu` returns them: given by callers that run
+        the filter many times on one drive (the outage protocol, calibrate), so the prefilter runs once.
 
     Returns
     -------
@@ -447,14 +452,17 @@ def run_forward(rec: Recording, config: Mapping[str, Any] | None, calibration: C
     if filter_section(config).get("model", "phi") == "bins500-17":
         from bins500_graph.filter.bins500_17 import run_forward_17
 
-        return run_forward_17(rec, config, calibration, gnss_mask=gnss_mask, init=init)
+        return run_forward_17(rec, config, calibration, gnss_mask=gnss_mask, init=init, imu=imu)
     if init not in (None, "truth"):
         raise Bins500Error(f"init must be None or 'truth', got {init!r}")
     clock0 = time.perf_counter()
     st = FilterSettings.from_config(config)
     lay = layout(st.state_set)
     cal = _calibration_for(rec, calibration)
-    imu, pre_info = _clean_imu(rec, cal, config)
+    if imu is None:
+        imu, pre_info = _clean_imu(rec, cal, config)
+    else:
+        pre_info = {"prefilter": "given by the caller", "imu_rate_hz": float(1.0 / np.median(imu["dt"]))}
     clock_pre = time.perf_counter()
     t = np.ascontiguousarray(imu.index.to_numpy(dtype=np.float64))
     dt = np.ascontiguousarray(imu["dt"].to_numpy(dtype=np.float64))
@@ -808,3 +816,9 @@ def _mode_at(mode_df: pd.DataFrame, t_s: np.ndarray) -> np.ndarray:
     for row in mode_df.itertuples():
         out[(t_s >= row.t_start_s) & (t_s <= row.t_end_s)] = row.mode
     return out
+
+
+def clean_imu(rec: Recording, calibration: Calibration | None, config: Mapping | None) -> pd.DataFrame:
+    """The increments :func:`run_forward` navigates on: prefiltered with ``calibration`` (default: the
+    recording's factory snapshot) and decimated to ``strapdown.imu_rate_hz`` when set."""
+    return _clean_imu(rec, _calibration_for(rec, calibration), config)[0]
