@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import time
 from datetime import datetime, timezone
@@ -58,6 +59,16 @@ def main() -> None:
               "n_states": res.info["n_states"], "runs": runs, "target_s": 10.0,
               "filter_within_target": runs[-1]["filter"] <= 10.0}
     (OUT / "bench_forward.json").write_text(json.dumps(result, indent=2) + "\n")
+    lines = ["## Forward filter speed", "",
+             f"Command: `.venv/bin/python bench/bench_forward.py` ({result['date_utc']}, {platform.platform()}, "
+             f"{os.cpu_count()} cores).  Drive: simulated `{args.profile}`, {rec.duration_s:.0f} s at "
+             f"{rec.imu_rate_hz:.0f} Hz ({len(rec.imu):,} samples), GNSS {len(rec.gnss):,} fixes at 1 Hz, "
+             f"state set `{args.state_set}` ({res.info['n_states']} states).  Target: at most 10 s.", "",
+             "| run | total [s] | prefilter [s] | filter [s] | assemble [s] |", "|---|---:|---:|---:|---:|"]
+    for k, r in enumerate(runs):
+        lines.append(f"| {'first (numba cache load)' if k == 0 else 'second'} | {r['wall_s']:.2f} | "
+                     f"{r['prefilter']:.2f} | {r['filter']:.2f} | {r['assemble']:.2f} |")
+    (OUT / "forward.md").write_text("\n".join(lines) + "\n")
     print(json.dumps(result, indent=2))
 
 

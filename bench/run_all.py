@@ -16,7 +16,8 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
 OUT = HERE / "out"
-ORDER = ["read", "prefilter", "strapdown", "pipeline", "forward", "smoother", "sweep", "identify"]
+ORDER = ["read", "prefilter", "strapdown", "pipeline", "forward", "demo", "smoother", "calibrate", "scaling",
+         "sweep", "identify", "pyins", "real_rtklib", "onav"]
 
 
 def machine() -> str:
@@ -33,9 +34,11 @@ def machine() -> str:
 
 def main(names: list[str]) -> int:
     OUT.mkdir(exist_ok=True)
+    collect_only = "--collect" in names  # regenerate docs/benchmarks.md from bench/out without running
+    names = [n for n in names if n != "--collect"]
     scripts = sorted(HERE.glob("bench_*.py"))
     status = 0
-    for script in scripts:
+    for script in [] if collect_only else scripts:
         name = script.stem.removeprefix("bench_")
         if names and name not in names:
             continue
