@@ -309,13 +309,15 @@ def test_foxglove_mcap_validates_against_the_schemas(evaluate_report, evaluate_r
     assert set(counts) == {"/forward/fix", "/forward/pose"}
     assert counts["/forward/fix"] == counts["/forward/pose"] > 100
     t_log, fix = first["/forward/fix"]
-    expected = rec.meta.t0_ns + round(fw.index[0] * 1e9) + (GPS_TO_UNIX_S - GPS_MINUS_UTC_S) * 1_000_000_000
-    assert t_log == expected
+    # the recording's own time base (GPS-epoch ns), so the run overlays its recording in Foxglove
+    assert t_log == rec.meta.t0_ns + round(fw.index[0] * 1e9)
     assert fix["latitude"] == pytest.approx(np.degrees(fw["lat"].iloc[0]), abs=1e-12)
     assert fix["position_covariance_type"] == 2
     assert meta["bins500_trajectory"]["frame_id"] == "bins500_enu"
-    # 2026 drive -> Unix time in 2026
-    assert 1.77e9 < t_log / 1e9 < 1.80e9
+    # and the true UTC start is stated: a 2026 drive -> Unix time in 2026
+    t0_unix = int(meta["bins500_trajectory"]["t0_unix_ns"])
+    assert t0_unix == rec.meta.t0_ns + (GPS_TO_UNIX_S - GPS_MINUS_UTC_S) * 1_000_000_000
+    assert 1.77e9 < t0_unix / 1e9 < 1.80e9
 
 
 def test_pose_forward_axis_points_along_the_heading():
@@ -349,3 +351,22 @@ def test_cli_report_on_a_folder_without_summary_is_a_one_line_error(tmp_path):
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode != 0
     assert "no summary.json" in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
+
+
+def test_foxglove_times_share_the_recording_timeline(tmp_path):
+    """trajectory.mcap log times are the recording's own (t0_ns + t_s), so both overlay in Foxglove."""
+    import pandas as pd
+    from mcap.reader import make_reader
+
+    from bins500_graph.report.foxglove import write_trajectory_mcap
+
+    t0_ns = 1_464_336_018 * 1_000_000_000  # a GPS-epoch time
+    t_s = np.arange(0.0, 5.0, 0.5)
+    traj = pd.DataFrame({"lat": np.full(t_s.size, 0.97), "lon": np.full(t_s.size, 0.65), "h": np.full(t_s.size, 200.0),
+                         "vel_n": 0.0, "vel_e": 0.0, "vel_d": 0.0, "roll": 0.0, "pitch": 0.0, "heading": 0.3},
+                        index=pd.Index(t_s, name="t_s"))
+    path = tmp_path / "trajectory.mcap"
+    write_trajectory_mcap(path, {"forward": traj}, t0_ns=t0_ns, time_system="gps")
+    with open(path, "rb") as fh:
+        times = sorted({m.log_time for _, _, m in make_reader(fh).iter_messages(topics=["/forward/fix"])})
+    assert times == [t0_ns + int(round(t * 1e9)) for t in t_s]

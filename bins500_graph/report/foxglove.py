@@ -13,13 +13,12 @@ right-handed ENU world with body forward-left-up, so ``R_enu_flu = T R_nb T`` wi
 FLU) on the right.  The ENU origin is the first point of the forward trajectory (small-area
 tangent plane on WGS-84 radii; it is a display frame, not a geodetic conversion).
 
-Time: ``log_time`` and ``timestamp`` are Unix time (UTC) in ns.  A recording with
-``meta.time_system == "gps"`` counts ns since the GPS epoch 1980-01-06: ``unix = gps + 315964800 s
-- 18 s`` (the GPS-UTC leap-second offset in force since 2017-01-01; drives before 2017 are off by
-the leap seconds added since, at most 18 s, which a display does not care about).  ``"utc"`` is
-already Unix; ``"relative"`` is written as is (times start near 1970).  Note that the bins500
-recording files keep their own log times in the GPS-epoch count: to play a recording beside this
-file, open both, and use the ``t0_unix_ns`` metadata record of this file to shift.
+Time: ``log_time`` and ``timestamp`` use the recording's own time base, ``t0_ns + t_s`` (for
+``meta.time_system == "gps"`` ns since the GPS epoch 1980-01-06, as the bins500 recording files
+write their MCAP log times), so a run opened in Foxglove beside its recording lies on the same
+timeline sample for sample.  Foxglove reads log times as Unix time, so its calendar dates for a
+GPS-based drive read 3,657 days early; the metadata record ``t0_unix_ns`` gives the true UTC start
+(``unix = gps + 315964800 s - 18 s``, the GPS-UTC leap-second offset in force since 2017).
 
 References
 ----------
@@ -202,8 +201,9 @@ def write_trajectory_mcap(path: str | os.PathLike, trajectories: Mapping[str, pd
                                                  schema_id=schema_ids["foxglove.LocationFix"])
                 pose_ch = writer.register_channel(topic=f"/{name}/pose", message_encoding="json",
                                                   schema_id=schema_ids["foxglove.PoseInFrame"])
-                t_unix = unix_ns(t0_ns, traj.index.to_numpy(float), time_system)
-                streams.append((fix_ch, pose_ch, _messages(name, traj, t_unix, *origin_lla)))
+                # the recording's time base, so the run and its recording share one timeline
+                t_rec = int(t0_ns) + np.round(traj.index.to_numpy(float) * 1e9).astype(np.int64)
+                streams.append((fix_ch, pose_ch, _messages(name, traj, t_rec, *origin_lla)))
             # interleave the channels in log-time order (each stream is already sorted)
             rows = []
             for fix_ch, pose_ch, gen in streams:
@@ -217,8 +217,8 @@ def write_trajectory_mcap(path: str | os.PathLike, trajectories: Mapping[str, pd
                                    data=json.dumps(msg, separators=(",", ":")).encode())
                 seq += 1
             meta = {"frame_id": FRAME_ID, "frame": "ENU tangent plane at the origin; pose = body FLU in ENU",
-                    "time": "Unix ns (UTC); GPS time converted as gps + 315964800 s - 18 s" if time_system == "gps"
-                    else f"recording time system {time_system!r}",
+                    "time": f"the recording's time base (t0_ns + t_s, time system {time_system!r}); "
+                            "t0_unix_ns is the UTC start",
                     "t0_unix_ns": str(int(unix_ns(t0_ns, np.zeros(1), time_system)[0])),
                     "origin_lat_deg": f"{np.degrees(origin_lla[0]):.9f}" if origin_lla else "",
                     "origin_lon_deg": f"{np.degrees(origin_lla[1]):.9f}" if origin_lla else "",
