@@ -93,8 +93,7 @@ def run(recording: Path, calib: Path | None, config: Path | None, model: str, ou
         solver = smoothed_result.info.get("solver", {})
         summary["solver"] = {k: solver.get(k) for k in ("iterations", "initial_error", "final_error", "converged",
                                                         "reason", "ok")}
-    # the forward stage ran the protocol (1 + 3 per outage length runs); the prefilter time is one run's
-    summary["timing_s"]["prefilter"] = forward_result.info.get("timing_s", {}).get("prefilter")
+    # the forward stage ran the protocol (1 + 3 per outage length runs) on one shared prefilter pass
     summary["timing_s"]["total"] = timer.summary()["total"]
     path = write_summary(out, summary)
     if json_out:
