@@ -29,6 +29,7 @@ from datetime import datetime, timezone
 from pathlib import Path
 
 import numpy as np
+from _machine import machine  # noqa: E402 (bench/ is on sys.path)
 
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
@@ -39,18 +40,6 @@ INSTALLATION = ROOT / "calib" / "installations" / "onav-n380-car.yaml"
 SETTLE_S = 30.0  # after the navigation start
 BIAS_NAMES = ("gyro_bias_x_dph", "gyro_bias_y_dph", "gyro_bias_z_dph", "accel_bias_x_mg", "accel_bias_y_mg",
               "accel_bias_z_mg")
-
-
-def machine() -> str:
-    cpu = "unknown CPU"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return f"{platform.system()} {platform.machine()}, {os.cpu_count()} cores ({cpu}), Python {platform.python_version()}"
 
 
 def factory_with_priors(rec, cfg):

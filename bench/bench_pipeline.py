@@ -18,16 +18,11 @@ from datetime import datetime, timezone
 from pathlib import Path
 
 import numpy as np
+from _machine import machine  # noqa: E402 (bench/ is on sys.path)
 
 ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "bench" / "out"
 REC = ROOT / "data" / "bench_demo_3600s_1000hz.mcap"
-
-
-def machine() -> str:
-    cpu = next((line.split(":", 1)[1].strip() for line in Path("/proc/cpuinfo").read_text().splitlines()
-                if line.startswith("model name")), "unknown CPU")
-    return f"{os.cpu_count()} cores, {cpu}, Python {platform.python_version()}"
 
 
 def main() -> None:

@@ -33,24 +33,13 @@ from datetime import datetime, timezone
 from pathlib import Path
 
 import numpy as np
+from _machine import machine  # noqa: E402 (bench/ is on sys.path)
 
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
 OUT = HERE / "out"
 DATA = ROOT / "data"
 MATCH_TOL_S = 1e-6  # GNSS epoch to increment time
-
-
-def machine() -> str:
-    cpu = "unknown CPU"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return f"{platform.system()} {platform.machine()}, {os.cpu_count()} cores ({cpu}), Python {platform.python_version()}"
 
 
 def pyins_inputs(imu, gnss, t_start: float, mask=None):

@@ -34,6 +34,7 @@ from datetime import datetime, timezone
 from pathlib import Path
 
 import numpy as np
+from _machine import machine  # noqa: E402 (bench/ is on sys.path)
 
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
@@ -46,18 +47,6 @@ WIDE_SD = {"gyro_bias": 1000.0, "accel_bias": 20.0, "gyro_scale": 20000.0, "acce
 OUTAGES = ((15.0, 60.0), (30.0, 90.0))
 STRAIGHT_MIN_SPEED_MPS = 4.0
 STRAIGHT_MAX_YAW_RATE_DPS = 2.0
-
-
-def machine() -> str:
-    cpu = "unknown CPU"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return f"{platform.system()} {platform.machine()}, {os.cpu_count()} cores ({cpu}), Python {platform.python_version()}"
 
 
 def bins500(*args: str) -> float:

@@ -31,24 +31,13 @@ import sys
 import time
 from datetime import datetime, timezone
 from pathlib import Path
+from _machine import machine  # noqa: E402 (bench/ is on sys.path)
 
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
 OUT = HERE / "out"
 DATA = ROOT / "data"
 BINS500 = str(Path(sys.executable).with_name("bins500"))
-
-
-def machine() -> str:
-    cpu = "unknown CPU"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return f"{platform.system()} {platform.machine()}, {os.cpu_count()} cores ({cpu}), Python {platform.python_version()}"
 
 
 def drive(duration_s: float, imu_rate_hz: float) -> Path:

@@ -25,21 +25,10 @@ import numpy as np
 from bins500_graph import earth, strapdown as sd
 from bins500_graph.recording import DTHETA_COLUMNS, DV_COLUMNS
 from bins500_graph.transform import rpy_to_quat
+from _machine import machine  # noqa: E402 (bench/ is on sys.path)
 
 HERE = Path(__file__).resolve().parent
 RATES_HZ = (1000.0, 500.0, 200.0, 100.0)
-
-
-def machine() -> str:
-    cpu = "unknown CPU"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return f"{platform.node()}: {os.cpu_count()} cores, {cpu}, Python {platform.python_version()}"
 
 
 def kernel_seconds(imu, nav0, method_id, repeat):

@@ -25,23 +25,12 @@ import tempfile
 import time
 from datetime import datetime, timezone
 from pathlib import Path
+from _machine import machine as _machine  # noqa: E402 (bench/ is on sys.path)
 
 OUT = Path(__file__).resolve().parent / "out"
 DATA = Path(__file__).resolve().parents[1] / "data"  # git-ignored cache of generated drives
 AXES = {"imu_rate_hz": [200, 100], "state_set": ["nav15", "scale21", "scale_misalign27", "full33"],
         "drift_model_scale": [0.1, 1.0, 10.0]}
-
-
-def _machine() -> str:
-    cpu = "unknown CPU"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return f"{platform.node()}: {os.cpu_count()} cores, {cpu}, Python {platform.python_version()}"
 
 
 def _load() -> str:

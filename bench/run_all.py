@@ -12,24 +12,13 @@ import subprocess
 import sys
 from datetime import datetime, timezone
 from pathlib import Path
+from _machine import machine  # noqa: E402 (bench/ is on sys.path)
 
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
 OUT = HERE / "out"
 ORDER = ["read", "prefilter", "strapdown", "pipeline", "forward", "demo", "smoother", "calibrate", "scaling",
          "sweep", "identify", "pyins", "real_rtklib", "onav"]
-
-
-def machine() -> str:
-    cpu = "unknown CPU"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return f"{platform.node()}: {os.cpu_count()} cores, {cpu}, Python {platform.python_version()}"
 
 
 def _section(text: str) -> str:
