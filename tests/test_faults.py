@@ -449,9 +449,11 @@ def test_kill_during_simulate_leaves_old_or_complete_recording(tmp_path):
             old = sha256(target)
         read_recording(target, truth=False)  # never partial
     assert min(statuses) < 0, statuses  # at least one kill landed while the file was being written
+    # a kill that lands mid-write may leave the writer's hidden temporary file, nothing else (whether one
+    # is left depends on whether the kill came before or after the publishing rename)
     leftovers = stray(folder)
-    assert leftovers and all(name.startswith(".X.mcap.") and name.endswith(".part") for name in leftovers), leftovers
-    # a re-run completes beside the leftovers, and nothing reads them
+    assert all(name.startswith(".X.mcap.") and name.endswith(".part") for name in leftovers), leftovers
+    # a re-run completes beside any leftovers, and nothing reads them
     done = subprocess.run(cli(*args, "--seed", "9", "--json"), capture_output=True, text=True,
                           timeout=KILL_TIMEOUT_S)
     assert done.returncode == 0, done.stderr
