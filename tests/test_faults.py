@@ -440,8 +440,10 @@ def test_kill_during_simulate_leaves_old_or_complete_recording(tmp_path):
     old = sha256(target)
     statuses = []
     for attempt in range(2):
+        # within 10 ms of the temporary file appearing: the writer is still writing (a 40 s drive takes
+        # tens of ms to write), so the kill lands mid-write on any machine this runs on
         status = kill_at(cli(*args, "--seed", str(attempt + 1)), folder,
-                         delay_s=float(rng.uniform(0.0, 0.1)), after_temp=True)
+                         delay_s=float(rng.uniform(0.0, 0.01)), after_temp=True)
         statuses.append(status)
         assert visible(folder) == ["X.mcap"], (attempt, status)
         if sha256(target) != old:  # the writer got to publish: then the new file is complete
