@@ -64,6 +64,7 @@ from numba import njit
 from bins500_graph import earth
 from bins500_graph.earth import OMEGA_IE, WGS84_A, WGS84_E2
 from bins500_graph.errors import Bins500Error
+from bins500_graph.filter.error_model import quat_to_R_nb as q_to_R  # one quaternion->matrix kernel
 from bins500_graph.strapdown import (HIGH_ORDER_CONING, METHOD_HIGH_ORDER, METHOD_RATE, TWO_SAMPLE_CONING,
                                      _cross, _quat_mul, _quat_rotate, _rotvec_quat)
 
@@ -82,23 +83,6 @@ _G_NORTH_COEF = -8.08e-9 * 2.0  # g_north = -8.08e-9 h sin(2 lat): / cos(lat) = 
 R_ng = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
 
 _gravity_normal = njit(cache=True)(earth.gravity_normal)
-
-
-@njit(cache=True)
-def q_to_R(q):
-    """Rotation matrix (3, 3) of a unit quaternion (w, x, y, z)."""
-    w, x, y, z = q[0], q[1], q[2], q[3]
-    R = np.empty((3, 3))
-    R[0, 0] = 1 - 2 * (y * y + z * z)
-    R[0, 1] = 2 * (x * y - w * z)
-    R[0, 2] = 2 * (x * z + w * y)
-    R[1, 0] = 2 * (x * y + w * z)
-    R[1, 1] = 1 - 2 * (x * x + z * z)
-    R[1, 2] = 2 * (y * z - w * x)
-    R[2, 0] = 2 * (x * z - w * y)
-    R[2, 1] = 2 * (y * z + w * x)
-    R[2, 2] = 1 - 2 * (x * x + y * y)
-    return R
 
 
 @njit(cache=True)
