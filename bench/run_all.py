@@ -18,7 +18,7 @@ HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
 OUT = HERE / "out"
 ORDER = ["read", "prefilter", "strapdown", "pipeline", "forward", "demo", "smoother", "calibrate", "scaling",
-         "sweep", "identify", "pyins", "real_rtklib", "onav"]
+         "long", "sweep", "identify", "pyins", "real_rtklib", "onav"]
 
 
 def _section(text: str) -> str:
