@@ -67,8 +67,7 @@ from bins500_graph.filter import error_model as em
 from bins500_graph.filter import wander as W
 from bins500_graph.filter.ekf import ConsistencyMonitor, RobustUpdater
 from bins500_graph.filter.error_model import (IX_BA, IX_BG, IX_MA, IX_MG, IX_SA, IX_SG, MD_BETA_A, MD_BETA_G,
-                                              MD_Q_ARW, MD_Q_BA, MD_Q_BG, MD_Q_MA, MD_Q_MG, MD_Q_SA, MD_Q_SG,
-                                              MD_Q_VRW, propagate_covariance)
+                                              MD_Q_ARW, fill_Qc_velocity_and_sensors, propagate_covariance)
 from bins500_graph.filter.result import ForwardResult
 from bins500_graph.filter.state import StateLayout, layout
 from bins500_graph.recording import DTHETA_COLUMNS, DV_COLUMNS, Recording
@@ -221,20 +220,7 @@ def fill_Qc17(Qc, nav, index, mg_pairs, ma_pairs, model):
     for r in range(4):
         for c in range(4):
             Qc[Q0 + r, Q0 + c] = 0.25 * model[MD_Q_ARW] * ((1.0 if r == c else 0.0) - q0[r] * q0[c])
-    for k in range(3):
-        Qc[V17 + k, V17 + k] = model[MD_Q_VRW]
-        Qc[index[IX_BG] + k, index[IX_BG] + k] = model[MD_Q_BG]
-        Qc[index[IX_BA] + k, index[IX_BA] + k] = model[MD_Q_BA]
-        if index[IX_SG] >= 0:
-            Qc[index[IX_SG] + k, index[IX_SG] + k] = model[MD_Q_SG]
-        if index[IX_SA] >= 0:
-            Qc[index[IX_SA] + k, index[IX_SA] + k] = model[MD_Q_SA]
-    if index[IX_MG] >= 0:
-        for k in range(mg_pairs.shape[0]):
-            Qc[index[IX_MG] + k, index[IX_MG] + k] = model[MD_Q_MG]
-    if index[IX_MA] >= 0:
-        for k in range(ma_pairs.shape[0]):
-            Qc[index[IX_MA] + k, index[IX_MA] + k] = model[MD_Q_MA]
+    fill_Qc_velocity_and_sensors(Qc, V17, index, mg_pairs, ma_pairs, model)
 
 
 @njit(cache=True)

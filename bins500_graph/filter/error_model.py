@@ -180,7 +180,14 @@ def fill_Qc(Qc, index, mg_pairs, ma_pairs, model):
     Qc[:, :] = 0.0
     for k in range(3):
         Qc[ATT + k, ATT + k] = model[MD_Q_ARW]
-        Qc[VEL + k, VEL + k] = model[MD_Q_VRW]
+    fill_Qc_velocity_and_sensors(Qc, VEL, index, mg_pairs, ma_pairs, model)
+
+
+@njit(cache=True)
+def fill_Qc_velocity_and_sensors(Qc, vel, index, mg_pairs, ma_pairs, model):
+    """The VRW block at ``vel`` and the sensor-error blocks of ``Q_c`` (shared by both error models)."""
+    for k in range(3):
+        Qc[vel + k, vel + k] = model[MD_Q_VRW]
         Qc[index[IX_BG] + k, index[IX_BG] + k] = model[MD_Q_BG]
         Qc[index[IX_BA] + k, index[IX_BA] + k] = model[MD_Q_BA]
         if index[IX_SG] >= 0:
