@@ -220,6 +220,19 @@ def report(
 
 
 @app.command()
+def export(
+    run_dir: Path = typer.Argument(..., help="Run folder (bins500 forward, evaluate or calibrate)."),
+    fmt: str = typer.Option(..., "--format", help="csv, kml, gpx, sbet or geojson (docs/export.md)."),
+    solution: Optional[str] = typer.Option(None, help="forward or smoothed (default: smoothed when the run has "
+                                                      "one, else forward)."),
+    output: Path = typer.Option(..., "-o", "--output", help="File to write."),
+    force: bool = typer.Option(False, help="Overwrite an existing output."),
+):
+    """Write a run's trajectory for maps, spreadsheets and lidar tools (CSV, KML, GPX, SBET, GeoJSON)."""
+    _run("export", run_dir=run_dir, fmt=fmt, solution=solution, output=output, force=force)
+
+
+@app.command()
 def sweep(
     matrix: Path = typer.Argument(..., help="Sweep matrix YAML."),
     out: Path = typer.Option(..., "--out"),

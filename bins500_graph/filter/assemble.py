@@ -176,7 +176,7 @@ def assemble(model: ErrorModel, rec: Recording, clean: CleanImu, mode_df: pd.Dat
     info.update({"t_nav_start_s": t_nav_start,
                  "update_counts": {f"{k}:{s}": int(v) for (k, s), v in counts.items()},
                  "monitor_events": [list(e) for e in monitor.events],
-                 "t0_ns": int(rec.imu.attrs.get("t0_ns", rec.meta.t0_ns))})
+                 "t0_ns": int(rec.imu.attrs.get("t0_ns", rec.meta.t0_ns)), "time_system": rec.meta.time_system})
     return ForwardResult(trajectory=traj, epochs=ep, sensor_errors=sens, innovations=innov, modes=mode_df,
                          nav_cov=np.asarray(epochs.cov).reshape(-1, NAV_ERROR_SIZE, NAV_ERROR_SIZE),
                          final_sensor_errors=final, info=info, flags=flags)

@@ -256,6 +256,51 @@ def save_recording_info(run_dir: str | os.PathLike, info: Mapping[str, Any]) -> 
     return write_json(Path(run_dir) / RECORDING_INFO_FILE, dict(info))
 
 
+SOLUTIONS = ("forward", "smoothed")
+
+
+def load_trajectory(run_dir: str | os.PathLike, solution: str | None = None) -> tuple[str, pd.DataFrame]:
+    """``(solution, trajectory)`` of a run folder: ``solution`` (forward, smoothed) or, when None, the
+    smoothed trajectory where the run has one, else the forward one.
+
+    Raises
+    ------
+    Bins500Error
+        Not a run folder, an unknown solution, or the run has no such trajectory.
+    """
+    run = Path(run_dir)
+    read_summary(run)  # a run folder, or the one-line error
+    if solution is not None and solution not in SOLUTIONS:
+        raise Bins500Error(f"unknown solution {solution!r} ({' or '.join(SOLUTIONS)})", run)
+    for name in ((solution,) if solution else ("smoothed", "forward")):
+        df = read_table(table_path(run, name, "trajectory"))
+        if df is not None and len(df):
+            return name, df
+    raise Bins500Error(f"the run has no {solution or 'forward or smoothed'} trajectory", run)
+
+
+def time_base(run_dir: str | os.PathLike) -> tuple[int, str]:
+    """``(t0_ns, time_system)`` of a run's ``t_s``: ``forward_info.json``, else the smoothed trajectory's
+    ``t0_ns`` and the recording named in ``summary.json`` (its metadata, no sample decoded); a run
+    whose time system cannot be found is ``relative``."""
+    run = Path(run_dir)
+    info_path = run / "forward_info.json"
+    info = read_json(info_path) if info_path.exists() else {}
+    t0_ns, system = info.get("t0_ns"), info.get("time_system")
+    if t0_ns is None:
+        df = read_table(table_path(run, "smoothed", "trajectory"))
+        t0_ns = None if df is None else df.attrs.get("t0_ns")
+    if system is None or t0_ns is None:
+        rec_path = (read_summary(run).get("recording") or {}).get("path")
+        if rec_path and Path(rec_path).exists():
+            from bins500_graph.io.mcap.info import read_info  # the container reader, only when needed
+
+            rec_info = read_info(rec_path)
+            t0_ns = rec_info["t0_ns"] if t0_ns is None else t0_ns
+            system = system or rec_info["time_system"]
+    return int(t0_ns or 0), str(system or "relative")
+
+
 @dataclass
 class RunTables:
     """What a run folder holds, as read by :func:`load_run_tables`.
