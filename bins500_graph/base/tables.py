@@ -53,6 +53,12 @@ TRUTH_GM_COLUMNS = (tuple(f"gyro_gm_{a}" for a in AXES)  # [rad/s]
 
 TEMPERATURE_COLUMNS = ("temp_c",)  # IMU temperature [deg C]
 
+#: a reference trajectory (another solution of the drive: a post-processor's, a better INS): the IMU point,
+#: NAV_COLUMNS [rad, m, m/s, rad] (NaN where the source has no such value, e.g. no attitude) and 1-sigma
+#: NED position [m], NED velocity [m/s], roll/pitch/heading [rad] (NaN where unknown)
+REFERENCE_SD_COLUMNS = ("sd_pos_n", "sd_pos_e", "sd_pos_d", "sd_vel_n", "sd_vel_e", "sd_vel_d") + EULER_SD_COLUMNS
+REFERENCE_COLUMNS = NAV_COLUMNS + REFERENCE_SD_COLUMNS
+
 
 @dataclass(frozen=True)
 class SensorMeta:
@@ -137,6 +143,10 @@ class Recording:
         Index ``t_s``, columns :data:`TRUTH_COLUMNS`; simulated drives only.
     temperature : pandas.DataFrame or None
         Index ``t_s``, columns :data:`TEMPERATURE_COLUMNS`.
+    reference : pandas.DataFrame or None
+        Index ``t_s``, columns :data:`REFERENCE_COLUMNS`: a reference solution of the drive at the IMU
+        point (lever arm and time offset applied at import, ``meta.source["reference"]`` says how);
+        metrics use it where there is no truth.
     """
 
     imu: pd.DataFrame
@@ -144,6 +154,7 @@ class Recording:
     meta: RecordingMeta
     truth: pd.DataFrame | None = None
     temperature: pd.DataFrame | None = None
+    reference: pd.DataFrame | None = None
 
     @property
     def duration_s(self) -> float:

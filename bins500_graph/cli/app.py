@@ -43,6 +43,25 @@ def _run(command: str, **kwargs) -> None:
         raise typer.Exit(1)
 
 
+def _reference_options(reference, reference_format, reference_lever, reference_time_offset, reference_topic,
+                       reference_origin):
+    from bins500_graph.cli.reference_options import ReferenceOptions
+
+    return ReferenceOptions(path=reference, fmt=reference_format, lever=reference_lever,
+                            time_offset_s=reference_time_offset, topic=reference_topic, origin=reference_origin)
+
+
+REFERENCE_HELP = {
+    "reference": "Reference trajectory (CSV of bins500 export or a YAML mapping, SBET, ROS bag): the errors "
+                 "are computed against it where the recording has no truth (docs/reference.md).",
+    "format": "csv, sbet or ros (default: from the file name).",
+    "lever": "Reference point relative to the IMU, IMU axes X,Y,Z [m] (default 0,0,0).",
+    "time_offset": "Added to the reference's time stamps [s].",
+    "topic": "ROS bag: the Odometry or NavSatFix topic (default: the only one).",
+    "origin": "ROS Odometry: the ENU origin of its frame LAT,LON,H [deg, deg, m].",
+}
+
+
 @app.callback()
 def _main(verbose: bool = typer.Option(False, "--verbose", "-v", help="Log progress to stderr.")):
     logging.basicConfig(level=logging.INFO if verbose else logging.WARNING,
@@ -138,6 +157,24 @@ def import_onav(
          output=output, force=force)
 
 
+@import_app.command("reference")
+def import_reference(
+    recording: Path = typer.Argument(..., help="Recording (.mcap) to copy with the reference added."),
+    reference: Path = typer.Option(..., help=REFERENCE_HELP["reference"]),
+    reference_format: Optional[str] = typer.Option(None, "--reference-format", help=REFERENCE_HELP["format"]),
+    reference_lever: Optional[str] = typer.Option(None, "--reference-lever", help=REFERENCE_HELP["lever"]),
+    reference_time_offset: float = typer.Option(0.0, "--reference-time-offset", help=REFERENCE_HELP["time_offset"]),
+    reference_topic: Optional[str] = typer.Option(None, "--reference-topic", help=REFERENCE_HELP["topic"]),
+    reference_origin: Optional[str] = typer.Option(None, "--reference-origin", help=REFERENCE_HELP["origin"]),
+    output: Path = typer.Option(..., "-o", "--output", help="Recording to write (.mcap)."),
+    force: bool = typer.Option(False, help="Overwrite an existing output."),
+):
+    """Copy a recording with a reference trajectory as its /reference channel (the input is not modified)."""
+    _run("import_reference", recording=recording, output=output, force=force,
+         reference=_reference_options(reference, reference_format, reference_lever, reference_time_offset,
+                                           reference_topic, reference_origin))
+
+
 @app.command()
 def inject(
     recording: Path = typer.Argument(..., help="Recording (.mcap) whose raw increments are changed (not modified)."),
@@ -172,10 +209,18 @@ def forward(
     imu_rate: Optional[float] = typer.Option(None, "--imu-rate", help="Decimate the IMU to this rate [Hz]."),
     out: Path = typer.Option(..., "--out", help="Run folder."),
     json_out: bool = typer.Option(False, "--json"),
+    reference: Optional[Path] = typer.Option(None, help=REFERENCE_HELP["reference"]),
+    reference_format: Optional[str] = typer.Option(None, "--reference-format", help=REFERENCE_HELP["format"]),
+    reference_lever: Optional[str] = typer.Option(None, "--reference-lever", help=REFERENCE_HELP["lever"]),
+    reference_time_offset: float = typer.Option(0.0, "--reference-time-offset", help=REFERENCE_HELP["time_offset"]),
+    reference_topic: Optional[str] = typer.Option(None, "--reference-topic", help=REFERENCE_HELP["topic"]),
+    reference_origin: Optional[str] = typer.Option(None, "--reference-origin", help=REFERENCE_HELP["origin"]),
 ):
     """Replay the forward navigation (prefilter, strapdown, alignment, Kalman filter)."""
     _run("forward", recording=recording, config=config, calib=calib, model=model, no_gnss=no_gnss,
-         init=init, method=method, imu_rate=imu_rate, out=out, json_out=json_out)
+         init=init, method=method, imu_rate=imu_rate, out=out, json_out=json_out,
+         reference=_reference_options(reference, reference_format, reference_lever, reference_time_offset,
+                                           reference_topic, reference_origin))
 
 
 @app.command()
@@ -204,10 +249,18 @@ def evaluate(
     out: Path = typer.Option(..., "--out"),
     json_out: bool = typer.Option(False, "--json"),
     smoother: bool = typer.Option(True, "--smoother/--no-smoother", help="Also run the smoothed half."),
+    reference: Optional[Path] = typer.Option(None, help=REFERENCE_HELP["reference"]),
+    reference_format: Optional[str] = typer.Option(None, "--reference-format", help=REFERENCE_HELP["format"]),
+    reference_lever: Optional[str] = typer.Option(None, "--reference-lever", help=REFERENCE_HELP["lever"]),
+    reference_time_offset: float = typer.Option(0.0, "--reference-time-offset", help=REFERENCE_HELP["time_offset"]),
+    reference_topic: Optional[str] = typer.Option(None, "--reference-topic", help=REFERENCE_HELP["topic"]),
+    reference_origin: Optional[str] = typer.Option(None, "--reference-origin", help=REFERENCE_HELP["origin"]),
 ):
     """Run the outage protocol for the forward (and smoothed) solutions."""
     _run("evaluate", recording=recording, calib=calib, config=config, model=model, outage=outage,
-         period=period, out=out, json_out=json_out, smoother=smoother)
+         period=period, out=out, json_out=json_out, smoother=smoother,
+         reference=_reference_options(reference, reference_format, reference_lever, reference_time_offset,
+                                           reference_topic, reference_origin))
 
 
 @app.command()

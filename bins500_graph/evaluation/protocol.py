@@ -2,7 +2,8 @@
 
 Errors are *computed minus reference*: horizontal position error on WGS-84 radii (NED metres),
 velocity, and the attitude error ``phi = rotvec(R_nb_true R_nb_computed^T)`` (the filter's phi
-convention).  "vs truth" where the recording has truth, else "vs GNSS": the solution carried to the
+convention).  "vs truth" where the recording has truth, else "vs reference" where it carries a reference
+trajectory (``Recording.reference``), else "vs GNSS": the solution carried to the
 antenna (lever arm) against the GNSS fixes, which inside a protocol outage are exactly the cut-out
 fixes; ``reference`` in the summary says which.
 
@@ -39,7 +40,8 @@ from bins500_graph.evaluation.outage import (DEFAULT_OUTAGES_S, PERIOD_FACTOR, S
                                   max_error_per_window, outage_windows, rms, windows_with_gnss)
 from bins500_graph.base.flags import clock_flags
 from bins500_graph.calibration.file import calibration_for
-from bins500_graph.evaluation.metrics import forward_metrics, gnss_errors, navigation_errors, smoothed_metrics
+from bins500_graph.evaluation.metrics import (forward_metrics, gnss_errors, navigation_errors, reference_of,
+                                              smoothed_metrics)
 from bins500_graph.prefilter.stage import CleanImu, clean_imu
 from bins500_graph.config import load_config
 from bins500_graph.filter.forward import run_forward
@@ -94,14 +96,15 @@ def _smooth_masked(rec, smoother_inputs, forward_result, mask: np.ndarray | None
 
 def _window_maxima(rec, traj: pd.DataFrame, epochs: pd.DataFrame | None, windows, reference: str,
                    imu_interval_s: float | None = None) -> np.ndarray:
-    """Max horizontal error inside each window: vs truth, else vs the cut-out GNSS fixes.
+    """Max horizontal error inside each window: vs truth (or the recording's reference trajectory), else vs
+    the cut-out GNSS fixes.
 
     ``epochs`` None: ``traj`` is the smoother's keyframe trajectory, whose keyframes sit on the samples
     of the increments it navigated on, ``imu_interval_s`` apart (:attr:`CleanImu.interval_s`, after the
     decimation to ``strapdown.imu_rate_hz``).
     """
-    if reference == "truth":
-        err = navigation_errors(traj, rec.truth)["pos_h"]
+    if reference in ("truth", "reference"):
+        err = navigation_errors(traj, reference_of(rec)[1])["pos_h"]
     else:
         # the cut-out fixes are the reference: the solution at the GNSS epochs (no update there)
         gnss = rec.gnss
@@ -140,7 +143,7 @@ def outage_metric(rec, config: Mapping | None, calibration, outage_s: float, per
     t_end = float(rec.imu.index[-1])
     maxima, maxima_sm, windows_all, skipped_all = [], [], [], []
     usable = (rec.gnss["fix"].to_numpy() > 0) & np.all(np.isfinite(rec.gnss[["lat", "lon", "h"]].to_numpy()), axis=1)
-    reference = "truth" if rec.truth is not None and len(rec.truth) else "gnss"
+    reference = reference_of(rec)[0]
     if smoothed and smoother_inputs is None:
         smoother_inputs = _smoother_inputs(rec, config, calibration)
     timing = {"forward": 0.0, "smoother": 0.0}

@@ -54,12 +54,13 @@ def position_errors(data: RunData, traj: pd.DataFrame) -> dict[str, pd.Series]:
     """Position errors of one trajectory after navigation start.
 
     Returns ``{"dS_krasovsky_m": vs GNSS at the fix times (the paper's dS), "h_wgs84_m": WGS-84
-    horizontal error vs truth (or vs GNSS without truth), "reference": "truth"|"gnss"}``; a missing
+    horizontal error vs truth or the reference trajectory (or vs GNSS without either), "reference":
+    "truth"|"reference"|"gnss"}``; a missing
     reference gives empty series.
     """
     t_nav = data.t_nav_start_s
     out: dict[str, Any] = {"dS_krasovsky_m": pd.Series(dtype=float), "h_wgs84_m": pd.Series(dtype=float),
-                           "reference": "truth" if data.has_truth else "gnss"}
+                           "reference": data.reference_name}
     if data.recording is None or len(traj) == 0:
         return out
     g = valid_gnss(data)
@@ -77,9 +78,9 @@ def position_errors(data: RunData, traj: pd.DataFrame) -> dict[str, pd.Series]:
         dn, de = earth.horizontal_error_wgs84(lat, lon, g["lat"].to_numpy(float), g["lon"].to_numpy(float),
                                               g["h"].to_numpy(float))
         h_gnss = pd.Series(np.hypot(dn, de), index=pd.Index(t, name="t_s"))
-    if data.has_truth:
+    if data.reference_table is not None:
         tr = traj[traj.index >= t_nav] if np.isfinite(t_nav) else traj
-        err = navigation_errors(tr, data.recording.truth)
+        err = navigation_errors(tr, data.reference_table)
         out["h_wgs84_m"] = err["pos_h"]
     else:
         out["h_wgs84_m"] = h_gnss
@@ -87,10 +88,11 @@ def position_errors(data: RunData, traj: pd.DataFrame) -> dict[str, pd.Series]:
 
 
 def truth_errors(data: RunData, traj: pd.DataFrame) -> pd.DataFrame | None:
-    """:func:`bins500_graph.evaluation.protocol.navigation_errors` of a trajectory (None without truth)."""
-    if not data.has_truth or len(traj) == 0:
+    """:func:`bins500_graph.evaluation.metrics.navigation_errors` of a trajectory against truth (or the
+    recording's reference trajectory); None without either."""
+    if data.reference_table is None or len(traj) == 0:
         return None
-    return navigation_errors(traj, data.recording.truth)
+    return navigation_errors(traj, data.reference_table)
 
 
 def separation(data: RunData) -> pd.DataFrame | None:

@@ -84,6 +84,25 @@ class RunData:
         return self.recording is not None and self.recording.truth is not None and len(self.recording.truth) > 0
 
     @property
+    def reference_name(self) -> str:
+        """What the errors are against: ``truth``, ``reference`` (the recording's reference trajectory, or the
+        one the run was given with ``--reference``) or ``gnss``."""
+        if self.recording is None:
+            return str(self.summary.get("reference") or "gnss")
+        from bins500_graph.evaluation.metrics import reference_of
+
+        return reference_of(self.recording)[0]
+
+    @property
+    def reference_table(self) -> pd.DataFrame | None:
+        """The truth or reference trajectory the errors are computed against (None: against GNSS)."""
+        if self.recording is None:
+            return None
+        from bins500_graph.evaluation.metrics import reference_of
+
+        return reference_of(self.recording)[1]
+
+    @property
     def t_nav_start_s(self) -> float:
         """Start of navigation (end of alignment) [s]; NaN when unknown."""
         value = self.forward_info.get("t_nav_start_s")
@@ -144,7 +163,7 @@ def load_run(run_dir: str | os.PathLike, *, recording: Any = None, load_recordin
             if p.exists():
                 from bins500_graph.io.mcap import read_recording
 
-                data.recording = read_recording(p)
+                data.recording = _with_run_reference(read_recording(p), data.summary)
             else:
                 data.recording_note = f"recording {rec_path} not found"
     else:
@@ -152,6 +171,23 @@ def load_run(run_dir: str | os.PathLike, *, recording: Any = None, load_recordin
     if data.recording is not None:
         data.calibration_applied = _applied_calibration(data)
     return data
+
+
+def _with_run_reference(rec, summary: dict):
+    """The recording with the reference trajectory the run was given (``evaluate --reference``), as the
+    run's ``summary.json`` describes it (``reference_trajectory``), when the recording has none of its own."""
+    src = summary.get("reference_trajectory")
+    if not src or rec.reference is not None or (rec.truth is not None and len(rec.truth)):
+        return rec
+    path = Path(src.get("path", ""))
+    if not path.exists():
+        log.warning("the run's reference trajectory %s is not there; the report compares with GNSS", path)
+        return rec
+    from bins500_graph.io.reference import attach_reference
+
+    return attach_reference(rec, path, fmt=src.get("format"), lever_imu_to_ref_b=src.get("lever_imu_to_ref_b_m"),
+                            time_offset_s=float(src.get("time_offset_s", 0.0)), topic=src.get("topic"),
+                            origin_lla=src.get("origin_lla"))
 
 
 def _applied_calibration(data: RunData):

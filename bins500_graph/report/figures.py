@@ -74,7 +74,8 @@ def _legend(ax, **kw) -> None:
 # trajectory and attitude
 
 def plot_trajectory_map(ax, forward_ne: tuple[np.ndarray, np.ndarray], smoothed_ne=None, gnss_ne=None,
-                        gap_ne: Sequence[tuple[np.ndarray, np.ndarray]] = (), protocol_ne=(), truth_ne=None) -> None:
+                        gap_ne: Sequence[tuple[np.ndarray, np.ndarray]] = (), protocol_ne=(), truth_ne=None,
+                        truth_label: str = "truth") -> None:
     """Horizontal trajectory (paper fig. 4): north against east [m] from the start point.
 
     Parameters
@@ -87,7 +88,7 @@ def plot_trajectory_map(ax, forward_ne: tuple[np.ndarray, np.ndarray], smoothed_
     if gnss_ne is not None and len(gnss_ne[0]):
         ax.plot(gnss_ne[1], gnss_ne[0], "o", ms=3.5, mfc="none", mew=0.8, color="#4f9a2a", label="GNSS fixes", zorder=1)
     if truth_ne is not None:
-        ax.plot(truth_ne[1], truth_ne[0], "--", lw=0.8, color=TRUTH, label="truth", zorder=2)
+        ax.plot(truth_ne[1], truth_ne[0], "--", lw=0.8, color=TRUTH, label=truth_label, zorder=2)
     ax.plot(forward_ne[1], forward_ne[0], "-", lw=1.2, color=FORWARD, label="forward filter", zorder=3)
     if smoothed_ne is not None:
         ax.plot(smoothed_ne[1], smoothed_ne[0], "-", lw=1.0, color=SMOOTHED, label="smoothed", zorder=4)
@@ -121,7 +122,8 @@ def _wrap_index(index, v: np.ndarray) -> np.ndarray:
 
 
 def plot_attitude(fig, forward: pd.DataFrame, smoothed: pd.DataFrame | None = None,
-                  truth: pd.DataFrame | None = None, phases: Sequence[tuple[float, float, str]] = ()) -> None:
+                  truth: pd.DataFrame | None = None, phases: Sequence[tuple[float, float, str]] = (),
+                  truth_label: str = "truth") -> None:
     """Heading, pitch and roll [deg] over time (paper figs. 5-7), forward, smoothed and truth.
 
     ``forward``/``smoothed``/``truth``: index ``t_s``, columns ``roll, pitch, heading`` [rad];
@@ -138,7 +140,7 @@ def plot_attitude(fig, forward: pd.DataFrame, smoothed: pd.DataFrame | None = No
         wrap = _heading_deg if col == "heading" else np.degrees
         tix = (lambda df: _wrap_index(df.index, df[col].to_numpy())) if col == "heading" else (lambda df: df.index)
         if truth is not None:
-            ax.plot(tix(truth), wrap(truth[col].to_numpy()), "--", lw=0.8, color=TRUTH, label="truth")
+            ax.plot(tix(truth), wrap(truth[col].to_numpy()), "--", lw=0.8, color=TRUTH, label=truth_label)
         ax.plot(tix(forward), wrap(forward[col].to_numpy()), lw=1.0, color=FORWARD, label="forward")
         if smoothed is not None:
             ax.plot(tix(smoothed), wrap(smoothed[col].to_numpy()), lw=0.9, color=SMOOTHED, label="smoothed")

@@ -239,7 +239,7 @@ def build_html(data: rd.RunData, *, started_s: float | None = None) -> str:
     smo = data.smoothed.get("trajectory") if data.has_smoothed else None
     fwd_d = rd.decimate(fwd)
     smo_d = rd.decimate(smo) if smo is not None else None
-    truth = data.recording.truth if data.has_truth else None
+    truth = data.reference_table  # the simulator's truth, else the recording's (or the run's) reference trajectory
     truth_d = rd.decimate(truth) if truth is not None else None
     lat0, lon0, h0 = rd.origin_of(data)
     gnss = rd.valid_gnss(data)
@@ -248,7 +248,7 @@ def build_html(data: rd.RunData, *, started_s: float | None = None) -> str:
     shortest = min((w[2] for w in windows), key=float) if windows else None
     protocol = [(a, b) for a, b, k in windows if k == shortest]
     t_nav = data.t_nav_start_s
-    ref = s.get("reference", "truth" if data.has_truth else "gnss")
+    ref = s.get("reference") or data.reference_name
 
     # ---------------------------------------------------------------- overview
     parts = page.section("overview", "Summary")
@@ -291,7 +291,7 @@ def build_html(data: rd.RunData, *, started_s: float | None = None) -> str:
                     out.append(rd.local_ne(tr["lat"], tr["lon"], lat0, lon0, h0))
             return out
 
-        fg.plot_trajectory_map(ax, f_ne, s_ne, g_ne, cut(gaps), cut(protocol), t_ne)
+        fg.plot_trajectory_map(ax, f_ne, s_ne, g_ne, cut(gaps), cut(protocol), t_ne, truth_label=data.reference_name)
 
     page.figure(parts, "trajectory", (8.5, 7.0), draw_map,
                 "Horizontal trajectory, north and east metres from the start point (WGS-84 radii), GNSS fixes "
@@ -299,7 +299,7 @@ def build_html(data: rd.RunData, *, started_s: float | None = None) -> str:
                 "outage-protocol windows of the shortest length (amber) is highlighted.")
     phases = _spans(data.forward.get("modes"), ("coarse", "fine", "in_motion_alignment"))
     page.figure(parts, "attitude", (11.5, 7.5),
-                lambda fig: fg.plot_attitude(fig, fwd_d, smo_d, truth_d, phases),
+                lambda fig: fg.plot_attitude(fig, fwd_d, smo_d, truth_d, phases, truth_label=data.reference_name),
                 "True heading, pitch and roll of the IMU axes (paper figs. 5-7); alignment phases shaded.")
 
     # ---------------------------------------------------------------- sensors
@@ -372,7 +372,7 @@ def build_html(data: rd.RunData, *, started_s: float | None = None) -> str:
     err_s = acc.truth_errors(data, smo_d) if smo_d is not None else None
     page.figure(parts, "truth_errors", (11.5, 6.0),
                 lambda fig: fg.plot_truth_errors(fig, err_f, fwd_d, err_s, smo_d, flagged),
-                "Position, velocity and heading errors against truth with the filters' own ±3σ; segments "
+                f"Position, velocity and heading errors against {data.reference_name} with the filters' own ±3σ; segments "
                 "flagged degraded (forward or smoothed; table below) shaded.", available=err_f is not None)
     frows = tab.flag_rows(data)
     if frows:

@@ -23,6 +23,7 @@ from pathlib import Path
 from bins500_graph.io import run_folder
 from bins500_graph.base.errors import Bins500Error
 from bins500_graph.calibration.file import load_calibration
+from bins500_graph.cli.reference_options import reference_summary
 from bins500_graph.config import load_config
 from bins500_graph.evaluation.protocol import evaluate
 from bins500_graph.io.mcap import read_recording
@@ -34,7 +35,7 @@ MODELS = ("phi", "bins500-17")
 
 def run(recording: Path, calib: Path | None, config: Path | None, model: str, outage: float | None,
         period: float | None, out: Path, json_out: bool = False, smoother: bool = False,
-        quiet: bool = False) -> dict:
+        quiet: bool = False, reference=None) -> dict:
     """Run the protocol and write the run folder; returns the summary dict.
 
     Parameters
@@ -50,6 +51,10 @@ def run(recording: Path, calib: Path | None, config: Path | None, model: str, ou
         Also run the smoothed half of the protocol.  The CLI passes ``--smoother`` (default on) /
         ``--no-smoother``; direct callers (tests, the sweep) get the forward half only unless they ask.
     quiet : bool  print nothing (the demo prints its own summary)
+    reference : ReferenceOptions, optional
+        ``--reference FILE`` and its lever arm and time offset
+        (:class:`bins500_graph.cli.reference_options.ReferenceOptions`): the errors are computed against it
+        where the recording has no truth.
     """
 
     if model is not None and model not in MODELS:
@@ -60,6 +65,8 @@ def run(recording: Path, calib: Path | None, config: Path | None, model: str, ou
     timer = run_folder.StageTimer()
     with timer("read"):
         rec = read_recording(recording)
+        if reference is not None:
+            rec = reference.attach(rec)
         cfg = load_config(config, {"filter": {"model": model}})  # None: the file (or default) decides
         cal = load_calibration(calib) if calib is not None else None
         rec_block = run_folder.recording_block(recording, rec)
@@ -89,7 +96,8 @@ def run(recording: Path, calib: Path | None, config: Path | None, model: str, ou
                                      smoothed=smoothed_result.info.get("flags") if smoothed_result is not None
                                      else None),
         config=cfg, calibration_file=str(calib) if calib is not None else "factory snapshot",
-        model=cfg["filter"]["model"], state_set=forward_result.info.get("state_set"), **extra)
+        model=cfg["filter"]["model"], state_set=forward_result.info.get("state_set"), **reference_summary(rec),
+        **extra)
     path = run_folder.write_summary(out, summary)
     if json_out:
         print(run_folder.summary_text(summary))

@@ -16,6 +16,7 @@ import numpy as np
 from bins500_graph.base.errors import Bins500Error
 from bins500_graph.io import run_folder
 from bins500_graph.calibration.file import calibration_from_dict, load_calibration
+from bins500_graph.cli.reference_options import reference_summary
 from bins500_graph.config import load_config
 from bins500_graph.evaluation.metrics import navigation_errors
 from bins500_graph.evaluation.outage import rms
@@ -45,8 +46,14 @@ def load_inputs(recording: Path, config: Path | None, calib: Path | None, overri
 
 
 def run(recording: Path, config: Path | None, calib: Path | None, model: str, no_gnss: bool,
-        init: str | None, method: str | None, imu_rate: float | None, out: Path, json_out: bool) -> None:
-    """Run the forward replay and write ``out/summary.json`` (+ trajectory parquet)."""
+        init: str | None, method: str | None, imu_rate: float | None, out: Path, json_out: bool,
+        reference=None) -> None:
+    """Run the forward replay and write ``out/summary.json`` (+ trajectory parquet).
+
+    ``reference``: ``--reference FILE`` and its options
+    (:class:`bins500_graph.cli.reference_options.ReferenceOptions`); the errors are computed against it
+    where the recording has no truth.
+    """
 
     if model is not None and model not in ("phi", "bins500-17"):
         raise Bins500Error(f"unknown --model {model!r} (phi or bins500-17)")
@@ -57,8 +64,10 @@ def run(recording: Path, config: Path | None, calib: Path | None, model: str, no
     overrides = {"strapdown": {"method": method, "imu_rate_hz": imu_rate}, "filter": {"model": model}}
     with timer("read"):
         rec, cfg, cal = load_inputs(recording, config, calib, overrides)
+        if reference is not None:
+            rec = reference.attach(rec)
         rec_block = run_folder.recording_block(recording, rec)
-    common = {"config": cfg, "calibration_file": str(calib) if calib else "factory snapshot"}
+    common = {"config": cfg, "calibration_file": str(calib) if calib else "factory snapshot", **reference_summary(rec)}
     if no_gnss and init == "truth":
         from bins500_graph.evaluation.replay import free_inertial
 

@@ -62,12 +62,16 @@ def run(recording: Path, json_out: bool = False) -> dict[str, Any]:
         ("temperature", f"{info['temperature_sample_count']} samples"),
         ("truth", f"{info['truth_sample_count']} samples at {_fmt(info['truth_rate_hz'])} Hz"
          if info["has_truth"] else "none"),
+        ("reference", (f"{info['reference_message_count']} messages ("
+                       + str((info["source"].get("reference") or {}).get("source", "?")) + ")")
+         if info.get("has_reference") else "none"),
         ("R_vb", "[" + "; ".join(" ".join(f"{x:.9g}" for x in row) for row in inst["R_vb"]) + "]"),
         ("lever IMU->antenna", " ".join(f"{x:+.3f}" for x in inst["lever_imu_to_ant_b_m"]) + " m (b)"),
         ("factory calibration", "snapshot present" if info["factory_calibration"] else "none"),
         ("true sensor errors", "present (simulated drive)" if info["true_sensor_errors"] else "none"),
         ("alignment", ", ".join(f"{k} {_fmt(v)}" for k, v in info["alignment"].items()) or "-"),
-        ("source", ", ".join(f"{k} {_fmt(v)}" for k, v in info["source"].items() if k != "repairs") or "-"),
+        ("source", ", ".join(f"{k} {_fmt(v)}" for k, v in info["source"].items()
+                              if k not in ("repairs", "reference")) or "-"),
     ]
     for key, value in rows:
         overview.add_row(key, value)

@@ -22,7 +22,7 @@ from bins500_graph.base.tables import FIX_NAMES
 from bins500_graph.io.mcap.container import Container, channel_type, open_container
 from bins500_graph.io.mcap.metadata import float_or_nan, meta_from_records
 from bins500_graph.io.mcap.schema import (FORMAT_NAME, IMU_INCREMENT_BATCH, IMU_RATE_BATCH, TOPIC_GNSS, TOPIC_IMU,
-                                          TOPIC_TEMPERATURE, TOPIC_TRUTH)
+                                          TOPIC_REFERENCE, TOPIC_TEMPERATURE, TOPIC_TRUTH)
 
 
 def read_info(path) -> dict[str, Any]:
@@ -134,6 +134,8 @@ def _info(c: Container) -> dict[str, Any]:
         "has_truth": truth_ch is not None,
         "truth_sample_count": int(stats.get("truth", {}).get("count", 0)) if truth_ch else 0,
         "truth_rate_hz": float_or_nan(stats.get("truth", {}).get("rate_hz")) if truth_ch else float("nan"),
+        "has_reference": c.channel(TOPIC_REFERENCE) is not None,
+        "reference_message_count": c.message_count(c.channel(TOPIC_REFERENCE)) if c.channel(TOPIC_REFERENCE) else 0,
         "sensor": dataclasses.asdict(meta.sensor),
         "installation": {"R_vb": meta.installation.R_vb.tolist(),
                          "lever_imu_to_ant_b_m": meta.installation.lever_imu_to_ant_b.tolist()},

@@ -27,7 +27,8 @@ from bins500_graph.io.mcap.container import (OP_CHUNK, OP_MESSAGE, U16, U32, U64
                                              open_container)
 from bins500_graph.io.mcap.metadata import meta_from_records
 from bins500_graph.io.mcap.schema import (GNSS_BATCH, GNSS_FIELDS, IMU_INCREMENT_BATCH, IMU_INCREMENT_FIELDS,
-                                          IMU_RATE_BATCH, IMU_RATE_FIELDS, TEMPERATURE_BATCH, TEMPERATURE_FIELDS,
+                                          IMU_RATE_BATCH, IMU_RATE_FIELDS, REFERENCE_BATCH, REFERENCE_FIELDS,
+                                          TEMPERATURE_BATCH, TEMPERATURE_FIELDS, TOPIC_REFERENCE,
                                           TOPIC_GNSS, TOPIC_IMU, TOPIC_TEMPERATURE, TOPIC_TRUTH, TOPIC_TRUTH_SENSOR,
                                           TRUTH_BATCH, TRUTH_FIELDS, TRUTH_SENSOR_BATCH, TRUTH_SENSOR_FIELDS,
                                           fields_to_table, frame_from_block, rates_to_increments, t_s_from_ns)
@@ -76,7 +77,7 @@ def _decode(c: Container, truth: bool) -> Recording:
         raise Bins500Error(f"no IMU channel '{TOPIC_IMU}' in the recording", c.path)
     imu_type = channel_type(c, imu_ch, (IMU_INCREMENT_BATCH, IMU_RATE_BATCH))
     wanted = {imu_ch.id: imu_type}
-    optional = [(TOPIC_GNSS, GNSS_BATCH), (TOPIC_TEMPERATURE, TEMPERATURE_BATCH)]
+    optional = [(TOPIC_GNSS, GNSS_BATCH), (TOPIC_TEMPERATURE, TEMPERATURE_BATCH), (TOPIC_REFERENCE, REFERENCE_BATCH)]
     if truth:
         optional += [(TOPIC_TRUTH, TRUTH_BATCH), (TOPIC_TRUTH_SENSOR, TRUTH_SENSOR_BATCH)]
     present = {}
@@ -85,7 +86,7 @@ def _decode(c: Container, truth: bool) -> Recording:
         if ch is not None:
             wanted[ch.id] = channel_type(c, ch, (btype,))
             present[topic] = ch.id
-    known = {TOPIC_IMU, TOPIC_GNSS, TOPIC_TEMPERATURE, TOPIC_TRUTH, TOPIC_TRUTH_SENSOR}
+    known = {TOPIC_IMU, TOPIC_GNSS, TOPIC_TEMPERATURE, TOPIC_TRUTH, TOPIC_TRUTH_SENSOR, TOPIC_REFERENCE}
     for ch in c.summary.channels.values():
         if ch.topic not in known:
             log.debug("%s: ignoring unknown channel %s", c.path, ch.topic)
@@ -105,7 +106,7 @@ def _decode(c: Container, truth: bool) -> Recording:
     fields = IMU_INCREMENT_FIELDS if imu_type is IMU_INCREMENT_BATCH else IMU_RATE_FIELDS
     sinks = {imu_ch.id: _Sink(imu_type, counts.get("imu", 0), tuple(f.file for f in fields))}
     table_name = {TOPIC_GNSS: "gnss", TOPIC_TEMPERATURE: "temperature", TOPIC_TRUTH: "truth",
-                  TOPIC_TRUTH_SENSOR: "truth"}
+                  TOPIC_TRUTH_SENSOR: "truth", TOPIC_REFERENCE: "reference"}
     for topic, ch_id in present.items():
         sinks[ch_id] = _Sink(wanted[ch_id], counts.get(table_name[topic], 0))
     _collect_messages(c, sinks)
@@ -138,7 +139,8 @@ def _decode(c: Container, truth: bool) -> Recording:
         for col in TRUTH_GM_COLUMNS:
             truth_table[col] = sensor_truth[col].to_numpy()
     return Recording(imu=imu, gnss=gnss, meta=meta, truth=truth_table,
-                     temperature=table(TOPIC_TEMPERATURE, TEMPERATURE_FIELDS))
+                     temperature=table(TOPIC_TEMPERATURE, TEMPERATURE_FIELDS),
+                     reference=table(TOPIC_REFERENCE, REFERENCE_FIELDS))
 
 
 def _decompress(compression: str, payload, size: int) -> bytes:

@@ -7,6 +7,7 @@ Layout (full description in ``docs/recording-format.md``)::
     /gnss              bins500_msgs/msg/GnssBatch                            ~1 s per message
     /imu/temperature   bins500_msgs/msg/TemperatureBatch                     ~1 s per message
     /truth             bins500_msgs/msg/TruthBatch  (simulated drives only)  ~1 s per message
+    /reference         bins500_msgs/msg/ReferenceBatch (optional)            ~1 s per message
     metadata records   bins500 (format, version), recording, sensor, installation,
                        factory_calibration, true_sensor_errors, alignment, source, statistics
                        (:mod:`.metadata`)
@@ -44,6 +45,7 @@ TOPIC_GNSS = "/gnss"
 TOPIC_TEMPERATURE = "/imu/temperature"
 TOPIC_TRUTH = "/truth"
 TOPIC_TRUTH_SENSOR = "/truth/sensor_errors"
+TOPIC_REFERENCE = "/reference"
 
 IMU_BATCH_S = 0.1  # about 100 samples per message at 1 kHz (DESIGN pitfall 4)
 SLOW_BATCH_S = 1.0  # GNSS, temperature, truth
@@ -114,8 +116,31 @@ TRUTH_SENSOR_BATCH = BatchType(
             for a in AXES),
     doc="A batch of the true in-run (Gauss-Markov) sensor biases of a simulated drive (about 1 s),\n"
         "at the truth table's times; the constant parts are in the true_sensor_errors metadata.")
+REFERENCE_BATCH = BatchType(
+    "bins500_msgs/msg/ReferenceBatch",
+    (("int64", "t_ns", "time [ns]"),
+     ("float64", "lat_deg", "IMU latitude, WGS-84 [deg]"),
+     ("float64", "lon_deg", "IMU longitude [deg]"),
+     ("float64", "h_m", "IMU ellipsoidal height [m]"),
+     ("float64", "vel_n_mps", "IMU velocity north [m/s], NaN if none"),
+     ("float64", "vel_e_mps", "IMU velocity east [m/s]"),
+     ("float64", "vel_d_mps", "IMU velocity down [m/s]"),
+     ("float64", "roll_deg", "roll of R_nb [deg], NaN if none"),
+     ("float64", "pitch_deg", "pitch of R_nb [deg]"),
+     ("float64", "heading_deg", "heading of R_nb [deg]"),
+     ("float64", "sd_pos_n_m", "position sigma north [m], NaN if unknown"),
+     ("float64", "sd_pos_e_m", "position sigma east [m]"),
+     ("float64", "sd_pos_d_m", "position sigma down [m]"),
+     ("float64", "sd_vel_n_mps", "velocity sigma north [m/s], NaN if unknown"),
+     ("float64", "sd_vel_e_mps", "velocity sigma east [m/s]"),
+     ("float64", "sd_vel_d_mps", "velocity sigma down [m/s]"),
+     ("float64", "sd_roll_deg", "roll sigma [deg], NaN if unknown"),
+     ("float64", "sd_pitch_deg", "pitch sigma [deg]"),
+     ("float64", "sd_heading_deg", "heading sigma [deg]")),
+    doc="A batch of a reference trajectory of the drive (about 1 s): another solution (a post-processor's,\n"
+        "a better INS) carried to the IMU point, lever arm and time offset applied (source metadata).")
 BATCH_TYPES = {t.name: t for t in (IMU_INCREMENT_BATCH, IMU_RATE_BATCH, GNSS_BATCH,
-                                   TEMPERATURE_BATCH, TRUTH_BATCH, TRUTH_SENSOR_BATCH)}
+                                   TEMPERATURE_BATCH, TRUTH_BATCH, TRUTH_SENSOR_BATCH, REFERENCE_BATCH)}
 
 
 @dataclass(frozen=True)
@@ -150,6 +175,10 @@ TRUTH_FIELDS = (
 TRUTH_SENSOR_FIELDS = (tuple(_si(f"gyro_gm_{a}_rps", f"gyro_gm_{a}") for a in AXES)
                         + tuple(_si(f"accel_gm_{a}_mps2", f"accel_gm_{a}") for a in AXES))
 TEMPERATURE_FIELDS = (_si("temp_c", "temp_c"),)
+REFERENCE_FIELDS = TRUTH_FIELDS + (
+    _si("sd_pos_n_m", "sd_pos_n"), _si("sd_pos_e_m", "sd_pos_e"), _si("sd_pos_d_m", "sd_pos_d"),
+    _si("sd_vel_n_mps", "sd_vel_n"), _si("sd_vel_e_mps", "sd_vel_e"), _si("sd_vel_d_mps", "sd_vel_d"),
+    _deg("sd_roll_deg", "sd_roll"), _deg("sd_pitch_deg", "sd_pitch"), _deg("sd_heading_deg", "sd_heading"))
 IMU_INCREMENT_FIELDS = ((_si("dt_s", "dt"),) + tuple(_si(f"dtheta_{a}_rad", f"dtheta_{a}") for a in AXES)
                          + tuple(_si(f"dv_{a}_mps", f"dv_{a}") for a in AXES))
 IMU_RATE_FIELDS = (tuple(_si(f"gyro_{a}_rps", f"dtheta_{a}") for a in AXES)

@@ -24,12 +24,13 @@ import pandas as pd
 
 from bins500_graph._version import __version__
 from bins500_graph.base.errors import Bins500Error
-from bins500_graph.base.tables import GNSS_COLUMNS, IMU_COLUMNS, TEMPERATURE_COLUMNS, TRUTH_COLUMNS, TRUTH_GM_COLUMNS, Recording, check_columns
+from bins500_graph.base.tables import (GNSS_COLUMNS, IMU_COLUMNS, REFERENCE_COLUMNS, TEMPERATURE_COLUMNS, TRUTH_COLUMNS,
+                                       TRUTH_GM_COLUMNS, Recording, check_columns)
 from bins500_graph.io.mcap.cdr import BatchType
 from bins500_graph.io.mcap.metadata import meta_records
 from bins500_graph.io.mcap.schema import (GNSS_BATCH, GNSS_FIELDS, IMU_BATCH_S, IMU_INCREMENT_BATCH,
                                           IMU_INCREMENT_FIELDS, IMU_RATE_BATCH, IMU_RATE_FIELDS, MESSAGE_ENCODING,
-                                          PROFILE, SCHEMA_ENCODING, SLOW_BATCH_S, TEMPERATURE_BATCH,
+                                          PROFILE, REFERENCE_BATCH, REFERENCE_FIELDS, SCHEMA_ENCODING, TOPIC_REFERENCE, SLOW_BATCH_S, TEMPERATURE_BATCH,
                                           TEMPERATURE_FIELDS, TOPIC_GNSS, TOPIC_IMU, TOPIC_TEMPERATURE, TOPIC_TRUTH,
                                           TOPIC_TRUTH_SENSOR, TRUTH_BATCH, TRUTH_FIELDS, TRUTH_SENSOR_BATCH,
                                           TRUTH_SENSOR_FIELDS, columns_to_file, rates_to_increments)
@@ -163,6 +164,10 @@ def write_recording(path, rec: Recording, *, overwrite: bool = False) -> Path:
         if all(c in rec.truth.columns for c in TRUTH_GM_COLUMNS):
             tables.append((TOPIC_TRUTH_SENSOR, TRUTH_SENSOR_BATCH, _table_t_ns(rec.truth, t0_ns, "truth"),
                            columns_to_file(rec.truth, TRUTH_SENSOR_FIELDS), SLOW_BATCH_S))
+    if rec.reference is not None:
+        check_columns(rec.reference, REFERENCE_COLUMNS, "reference", path)
+        tables.append((TOPIC_REFERENCE, REFERENCE_BATCH, _table_t_ns(rec.reference, t0_ns, "reference"),
+                       columns_to_file(rec.reference, REFERENCE_FIELDS), SLOW_BATCH_S))
 
     statistics = inspect_recording(as_read)
     statistics["imu"].update(output=output, t_first_ns=int(imu_t_ns[0]) if len(imu_t_ns) else None,
