@@ -15,6 +15,7 @@ from typer.testing import CliRunner
 
 from bins500_graph.cli.app import app
 from bins500_graph.base.errors import Bins500Error
+from bins500_graph.io.mcap.foxglove_view import FOXGLOVE_TOPICS
 from bins500_graph.io.mcap import cdr, read_info, read_recording, write_recording
 from bins500_graph.io.mcap import writer as mcap_writer
 from bins500_graph.io.mcap.schema import BATCH_TYPES, IMU_INCREMENT_BATCH, rates_dt
@@ -239,7 +240,8 @@ def test_info_matches_decoded_recording(rec, rec_path):
     np.testing.assert_array_equal(info["installation"]["R_vb"], rec.meta.installation.R_vb)
     assert info["factory_calibration"] == rec.meta.factory_calibration
     assert info["sha256"] == sha256(rec_path)
-    assert {c["topic"] for c in info["channels"]} == {"/imu", "/gnss", "/imu/temperature", "/truth"}
+    assert {c["topic"] for c in info["channels"]} == {"/imu", "/gnss", "/imu/temperature", "/truth",
+                                                      *FOXGLOVE_TOPICS}  # + the Foxglove view
     assert all(c["status"] == "ok" for c in info["sanity_checks"])
 
 
@@ -263,7 +265,8 @@ def test_ros2_decoder_reads_identical_arrays(rec, rec_path):
     fields: dict[str, dict[str, list]] = {}
     with open(rec_path, "rb") as f:
         reader = make_reader(f, decoder_factories=[DecoderFactory()])
-        for schema, channel, msg, decoded in reader.iter_decoded_messages():
+        topics = [c.topic for c in reader.get_summary().channels.values() if c.message_encoding == "cdr"]
+        for schema, channel, msg, decoded in reader.iter_decoded_messages(topics=topics):
             btype = BATCH_TYPES[schema.name]
             ours = btype.decode(msg.data)
             store = fields.setdefault(channel.topic, {})

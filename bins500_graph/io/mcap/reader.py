@@ -25,6 +25,7 @@ from bins500_graph.io.mcap import cdr
 from bins500_graph.io.mcap.cdr import BatchType
 from bins500_graph.io.mcap.container import (OP_CHUNK, OP_MESSAGE, U16, U32, U64, Container, channel_type,
                                              open_container)
+from bins500_graph.io.mcap.foxglove_view import FOXGLOVE_TOPICS
 from bins500_graph.io.mcap.metadata import meta_from_records
 from bins500_graph.io.mcap.schema import (GNSS_BATCH, GNSS_FIELDS, IMU_INCREMENT_BATCH, IMU_INCREMENT_FIELDS,
                                           IMU_RATE_BATCH, IMU_RATE_FIELDS, REFERENCE_BATCH, REFERENCE_FIELDS,
@@ -88,7 +89,7 @@ def _decode(c: Container, truth: bool) -> Recording:
             present[topic] = ch.id
     known = {TOPIC_IMU, TOPIC_GNSS, TOPIC_TEMPERATURE, TOPIC_TRUTH, TOPIC_TRUTH_SENSOR, TOPIC_REFERENCE}
     for ch in c.summary.channels.values():
-        if ch.topic not in known:
+        if ch.topic not in known and ch.topic not in FOXGLOVE_TOPICS:
             log.debug("%s: ignoring unknown channel %s", c.path, ch.topic)
     expected = {IMU_INCREMENT_BATCH.name: "increments", IMU_RATE_BATCH.name: "rates"}[imu_type.name]
     if meta.sensor.output != expected:

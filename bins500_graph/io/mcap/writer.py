@@ -27,6 +27,7 @@ from bins500_graph.base.errors import Bins500Error
 from bins500_graph.base.tables import (GNSS_COLUMNS, IMU_COLUMNS, REFERENCE_COLUMNS, TEMPERATURE_COLUMNS, TRUTH_COLUMNS,
                                        TRUTH_GM_COLUMNS, Recording, check_columns)
 from bins500_graph.io.mcap.cdr import BatchType
+from bins500_graph.io.mcap.foxglove_view import ViewChannel, foxglove_views
 from bins500_graph.io.mcap.metadata import meta_records
 from bins500_graph.io.mcap.schema import (GNSS_BATCH, GNSS_FIELDS, IMU_BATCH_S, IMU_INCREMENT_BATCH,
                                           IMU_INCREMENT_FIELDS, IMU_RATE_BATCH, IMU_RATE_FIELDS, MESSAGE_ENCODING,
@@ -66,8 +67,9 @@ def _batch_bounds(t_ns: np.ndarray, window_s: float) -> np.ndarray:
 
 
 def _write_mcap(stream, tables: list[tuple[str, BatchType, np.ndarray, dict[str, np.ndarray], float]],
-                metadata: list[tuple[str, dict[str, str]]]) -> None:
-    """Write the MCAP container; ``tables``: (topic, type, t_ns, file columns, batch_s)."""
+                metadata: list[tuple[str, dict[str, str]]], views: list[ViewChannel] = ()) -> None:
+    """Write the MCAP container; ``tables``: (topic, type, t_ns, file columns, batch_s); ``views``: the
+    Foxglove view channels (:mod:`.foxglove_view`), one message per payload."""
     from mcap.writer import CompressionType, Writer
 
     compression = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
@@ -86,14 +88,26 @@ def _write_mcap(stream, tables: list[tuple[str, BatchType, np.ndarray, dict[str,
         plan_table.append(np.full(len(bounds) - 1, k))
         plan_start.append(bounds[:-1])
         plan_stop.append(bounds[1:])
+    for k, view in enumerate(views, start=len(tables)):
+        schema_id = writer.register_schema(view.schema_name, view.schema_encoding, view.schema_data)
+        channel_ids.append(writer.register_channel(view.topic, view.message_encoding, schema_id, {"view": "foxglove"}))
+        plan_times.append(view.log_time_ns)
+        plan_table.append(np.full(len(view.payloads), k))
+        plan_start.append(np.arange(len(view.payloads)))
+        plan_stop.append(np.arange(len(view.payloads)) + 1)
     log_time = np.concatenate(plan_times)
     order = np.argsort(log_time, kind="stable")  # messages of all channels in log-time order
     table_of = np.concatenate(plan_table)[order]
     start_of = np.concatenate(plan_start)[order]
     stop_of = np.concatenate(plan_stop)[order]
     log_time = log_time[order]
-    sequence = [0] * len(tables)
+    sequence = [0] * (len(tables) + len(views))
     for k, i0, i1, t in zip(table_of.tolist(), start_of.tolist(), stop_of.tolist(), log_time.tolist()):
+        if k >= len(tables):
+            writer.add_message(channel_ids[k], log_time=t, data=views[k - len(tables)].payloads[i0], publish_time=t,
+                               sequence=sequence[k])
+            sequence[k] += 1
+            continue
         _, btype, t_ns, columns, _ = tables[k]
         payload_cols = {name: arr[i0:i1] for name, arr in columns.items()}
         payload_cols["t_ns"] = t_ns[i0:i1]
@@ -105,7 +119,7 @@ def _write_mcap(stream, tables: list[tuple[str, BatchType, np.ndarray, dict[str,
     writer.finish()
 
 
-def write_recording(path, rec: Recording, *, overwrite: bool = False) -> Path:
+def write_recording(path, rec: Recording, *, overwrite: bool = False, foxglove: bool = True) -> Path:
     """Write a recording as MCAP, atomically.
 
     Parameters
@@ -118,6 +132,9 @@ def write_recording(path, rec: Recording, *, overwrite: bool = False) -> Path:
         "rates"`` writes rates ``increment / dt``.
     overwrite : bool
         Replace an existing file; otherwise an existing file is an error (exit code 3).
+    foxglove : bool
+        Also write the Foxglove view (:mod:`.foxglove_view`: GNSS as ``foxglove.LocationFix``, IMU means as
+        ``foxglove.Vector3``), so that the recording opens on a map.
 
     Returns
     -------
@@ -149,10 +166,11 @@ def write_recording(path, rec: Recording, *, overwrite: bool = False) -> Path:
             rec.imu.index.to_numpy(np.float64), imu_t_ns, [imu_columns[f.file] for f in IMU_RATE_FIELDS],
             rec.meta.sensor.imu_rate_hz, t0_ns))
     tables = [(TOPIC_IMU, imu_type, imu_t_ns, imu_columns, IMU_BATCH_S)]
+    gnss_t_ns = None
     if len(rec.gnss):
         check_columns(rec.gnss, GNSS_COLUMNS, "GNSS", path)
-        tables.append((TOPIC_GNSS, GNSS_BATCH, _table_t_ns(rec.gnss, t0_ns, "GNSS"),
-                       columns_to_file(rec.gnss, GNSS_FIELDS), SLOW_BATCH_S))
+        gnss_t_ns = _table_t_ns(rec.gnss, t0_ns, "GNSS")
+        tables.append((TOPIC_GNSS, GNSS_BATCH, gnss_t_ns, columns_to_file(rec.gnss, GNSS_FIELDS), SLOW_BATCH_S))
     if rec.temperature is not None:
         check_columns(rec.temperature, TEMPERATURE_COLUMNS, "temperature", path)
         tables.append((TOPIC_TEMPERATURE, TEMPERATURE_BATCH, _table_t_ns(rec.temperature, t0_ns, "temperature"),
@@ -176,13 +194,14 @@ def write_recording(path, rec: Recording, *, overwrite: bool = False) -> Path:
     if refused:
         log.warning("%s: writing a recording that readers will refuse: %s", path, refused[0])
     metadata = meta_records(rec, statistics)
+    views = foxglove_views(as_read, imu_t_ns, gnss_t_ns) if foxglove else []
 
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.parent / f".{path.name}.{os.getpid()}.{secrets.token_hex(4)}.part"
     try:
         fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
         with os.fdopen(fd, "wb") as stream:
-            _write_mcap(stream, tables, metadata)
+            _write_mcap(stream, tables, metadata, views)
             stream.flush()
             os.fsync(stream.fileno())
         _publish(tmp, path, overwrite)
