@@ -9,6 +9,7 @@ from __future__ import annotations
 import importlib
 import logging
 import os
+import sys
 from pathlib import Path
 from typing import Optional
 
@@ -20,13 +21,43 @@ import_app = typer.Typer(no_args_is_help=True, help="Import a recording from ano
 app.add_typer(import_app, name="import")
 
 
+#: optional packages -> the extra that installs them (a missing one: one line naming it, exit code 2)
+OPTIONAL_EXTRAS = {"matplotlib": "report", "allantools": "identify", "mcap_ros2": "ros", "rosbags": "ros",
+                   "pyulog": "ulog", "simplekml": "export", "gpxpy": "export", "distributed": "distributed",
+                   "onavdata": "onav"}
+_PACKAGE_NAMES = {"mcap_ros2": "mcap-ros2-support"}
+_STATE = {"quiet": False}
+
+
+def _progress_renderer():
+    """The rich renderer when stderr is a terminal and --quiet is not given, else None (silent)."""
+    if _STATE["quiet"] or not sys.stderr.isatty():
+        return None
+    from bins500_graph.cli.progress_view import RichRenderer
+
+    return RichRenderer()
+
+
 def _run(command: str, **kwargs) -> None:
     """Call ``commands.<command>.run(**kwargs)`` and map errors to a one-line message and exit code."""
+    from bins500_graph.base import progress
     from bins500_graph.base.errors import Bins500Error
 
+    previous = progress.set_renderer(_progress_renderer())
     try:
         module = importlib.import_module(f"bins500_graph.cli.commands.{command}")
         module.run(**kwargs)
+    except ModuleNotFoundError as exc:
+        root = (exc.name or "").split(".")[0]
+        if root not in OPTIONAL_EXTRAS:
+            if os.environ.get("BINS500_DEBUG"):
+                raise
+            typer.echo(f"bins500 {command}: internal error: ModuleNotFoundError: {exc} (set BINS500_DEBUG=1 for a "
+                       "traceback)", err=True)
+            raise typer.Exit(1)
+        typer.echo(f"bins500 {command}: error: needs the Python package {_PACKAGE_NAMES.get(root, root)}: "
+                   f"pip install 'bins500-graph[{OPTIONAL_EXTRAS[root]}]'", err=True)
+        raise typer.Exit(2)
     except Bins500Error as exc:
         typer.echo(f"bins500 {command}: error: {exc}", err=True)
         raise typer.Exit(exc.exit_code)
@@ -41,6 +72,8 @@ def _run(command: str, **kwargs) -> None:
         msg = " ".join(f"{type(exc).__name__}: {exc}".split())
         typer.echo(f"bins500 {command}: internal error: {msg} (set BINS500_DEBUG=1 for a traceback)", err=True)
         raise typer.Exit(1)
+    finally:
+        progress.set_renderer(previous)
 
 
 def _reference_options(reference, reference_format, reference_lever, reference_time_offset, reference_topic,
@@ -62,8 +95,21 @@ REFERENCE_HELP = {
 }
 
 
+def _version(value: bool) -> None:
+    if value:
+        from bins500_graph._version import __version__
+
+        typer.echo(f"bins500-graph {__version__}")
+        raise typer.Exit()
+
+
 @app.callback()
-def _main(verbose: bool = typer.Option(False, "--verbose", "-v", help="Log progress to stderr.")):
+def _main(verbose: bool = typer.Option(False, "--verbose", "-v", help="Log progress to stderr."),
+          quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bars (they are shown only when stderr "
+                                                                  "is a terminal)."),
+          version: Optional[bool] = typer.Option(None, "--version", callback=_version, is_eager=True,
+                                                 help="Print the version and exit.")):
+    _STATE["quiet"] = quiet
     logging.basicConfig(level=logging.INFO if verbose else logging.WARNING,
                         format="%(levelname)s %(name)s: %(message)s")
 
@@ -95,7 +141,7 @@ def import_rtklib(
     gnss: Path = typer.Option(..., help="RTKLIB solution file (.pos)."),
     installation: Optional[Path] = typer.Option(None, help="Installation YAML (mounting, lever arms, time offset, heights)."),
     time_offset: Optional[float] = typer.Option(None, "--time-offset", help="Added to IMU times [s] (overrides YAML)."),
-    output: Path = typer.Option(..., "-o", "--output"),
+    output: Path = typer.Option(..., "-o", "--output", help="Recording to write (.mcap)."),
     force: bool = typer.Option(False, help="Overwrite an existing output."),
 ):
     """Import an RTKLIB-logged drive (raw IMU CSV + time tag + .pos solution)."""
@@ -106,7 +152,7 @@ def import_rtklib(
 @import_app.command("csv")
 def import_csv(
     mapping: Path = typer.Option(..., help="YAML describing the files, columns and units."),
-    output: Path = typer.Option(..., "-o", "--output"),
+    output: Path = typer.Option(..., "-o", "--output", help="Recording to write (.mcap)."),
     force: bool = typer.Option(False, help="Overwrite an existing output."),
 ):
     """Import IMU and GNSS CSV logs described by a small YAML mapping."""
@@ -149,7 +195,7 @@ def import_onav(
     drive: Optional[str] = typer.Option(None, help="A drive of the installed onavdata package, by folder name."),
     installation: Optional[Path] = typer.Option(None, help="Installation YAML (mounting, lever arm)."),
     reference: Optional[Path] = typer.Option(None, help="Also write the unit's own solution (.parquet)."),
-    output: Path = typer.Option(..., "-o", "--output"),
+    output: Path = typer.Option(..., "-o", "--output", help="Recording to write (.mcap)."),
     force: bool = typer.Option(False, help="Overwrite an existing output."),
 ):
     """Import a Honeywell HGuide n380 drive as published in the onavdata package."""
@@ -199,7 +245,7 @@ def info(
 
 @app.command()
 def forward(
-    recording: Path = typer.Argument(...),
+    recording: Path = typer.Argument(..., help="Recording (.mcap)."),
     config: Optional[Path] = typer.Option(None, help="Filter/prefilter configuration YAML."),
     calib: Optional[Path] = typer.Option(None, help="Calibration file (default: the recording's factory snapshot)."),
     model: Optional[str] = typer.Option(None, help="Error model: phi or bins500-17 (default: the config's filter.model, phi)."),
@@ -208,7 +254,7 @@ def forward(
     method: Optional[str] = typer.Option(None, help="Strapdown integration method (overrides config)."),
     imu_rate: Optional[float] = typer.Option(None, "--imu-rate", help="Decimate the IMU to this rate [Hz]."),
     out: Path = typer.Option(..., "--out", help="Run folder."),
-    json_out: bool = typer.Option(False, "--json"),
+    json_out: bool = typer.Option(False, "--json", help="Print summary.json."),
     reference: Optional[Path] = typer.Option(None, help=REFERENCE_HELP["reference"]),
     reference_format: Optional[str] = typer.Option(None, "--reference-format", help=REFERENCE_HELP["format"]),
     reference_lever: Optional[str] = typer.Option(None, "--reference-lever", help=REFERENCE_HELP["lever"]),
@@ -225,13 +271,13 @@ def forward(
 
 @app.command()
 def calibrate(
-    recording: Path = typer.Argument(...),
+    recording: Path = typer.Argument(..., help="Recording (.mcap)."),
     calib: Path = typer.Option(..., help="Factory calibration file."),
     output: Path = typer.Option(..., "-o", "--output", help="Refined calibration file to write."),
-    config: Optional[Path] = typer.Option(None),
+    config: Optional[Path] = typer.Option(None, help="Filter/prefilter/smoother configuration YAML."),
     force: bool = typer.Option(False, help="Overwrite an existing calibration file."),
     out: Path = typer.Option(..., "--out", help="Run folder."),
-    json_out: bool = typer.Option(False, "--json"),
+    json_out: bool = typer.Option(False, "--json", help="Print summary.json."),
 ):
     """Smooth the drive and write the refined, observability-gated calibration file."""
     _run("calibrate", recording=recording, calib=calib, output=output, config=config, force=force,
@@ -240,14 +286,15 @@ def calibrate(
 
 @app.command()
 def evaluate(
-    recording: Path = typer.Argument(...),
-    calib: Optional[Path] = typer.Option(None),
-    config: Optional[Path] = typer.Option(None),
+    recording: Path = typer.Argument(..., help="Recording (.mcap)."),
+    calib: Optional[Path] = typer.Option(None, help="Calibration file the prefilter applies (default: the "
+                                                    "recording's factory snapshot)."),
+    config: Optional[Path] = typer.Option(None, help="Filter/prefilter/smoother configuration YAML."),
     model: Optional[str] = typer.Option(None, help="Error model: phi or bins500-17 (default: the config's filter.model, phi)."),
     outage: Optional[float] = typer.Option(None, help="Outage length [s]."),
     period: Optional[float] = typer.Option(None, help="Outage period [s]."),
-    out: Path = typer.Option(..., "--out"),
-    json_out: bool = typer.Option(False, "--json"),
+    out: Path = typer.Option(..., "--out", help="Run folder to write (summary.json, result tables)."),
+    json_out: bool = typer.Option(False, "--json", help="Print summary.json."),
     smoother: bool = typer.Option(True, "--smoother/--no-smoother", help="Also run the smoothed half."),
     reference: Optional[Path] = typer.Option(None, help=REFERENCE_HELP["reference"]),
     reference_format: Optional[str] = typer.Option(None, "--reference-format", help=REFERENCE_HELP["format"]),
@@ -266,7 +313,8 @@ def evaluate(
 @app.command()
 def report(
     run_dir: Path = typer.Argument(..., help="Run folder."),
-    output: Optional[Path] = typer.Option(None, "-o", "--output"),
+    output: Optional[Path] = typer.Option(None, "-o", "--output", help="HTML file to write (default: "
+                                                                     "RUN/report.html)."),
 ):
     """Write the HTML accuracy report of a run."""
     _run("report", run_dir=run_dir, output=output)
@@ -288,7 +336,7 @@ def export(
 @app.command()
 def sweep(
     matrix: Path = typer.Argument(..., help="Sweep matrix YAML."),
-    out: Path = typer.Option(..., "--out"),
+    out: Path = typer.Option(..., "--out", help="Sweep folder to write (store, comparison table, report)."),
     scheduler: Optional[str] = typer.Option(None, help="Dask scheduler address tcp://HOST:PORT."),
 ):
     """Replay recordings over a matrix of algorithm variants."""
@@ -297,8 +345,8 @@ def sweep(
 
 @app.command()
 def identify(
-    recording: Path = typer.Argument(...),
-    out: Path = typer.Option(..., "--out"),
+    recording: Path = typer.Argument(..., help="Recording (.mcap)."),
+    out: Path = typer.Option(..., "--out", help="Run folder to write (identify.json, Allan deviations)."),
     output: Optional[Path] = typer.Option(None, "-o", "--output", help="Filter-configuration YAML to write."),
     bias_history: Optional[Path] = typer.Option(None, "--bias-history",
                                                 help="Smoothed bias history (parquet) to fit the drift model on."),
@@ -311,7 +359,7 @@ def identify(
 
 
 @app.command()
-def demo(out: Path = typer.Option(Path("runs/demo"), "--out")):
+def demo(out: Path = typer.Option(Path("runs/demo"), "--out", help="Run folder of the demo.")):
     """Simulate the demo drive if absent, then run the main job on it and print where the result is."""
     _run("demo", out=out)
 

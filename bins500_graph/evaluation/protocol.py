@@ -35,6 +35,7 @@ from typing import Any, Mapping
 import numpy as np
 import pandas as pd
 
+from bins500_graph.base import progress
 from bins500_graph.base.errors import Bins500Error
 from bins500_graph.evaluation.outage import (DEFAULT_OUTAGES_S, PERIOD_FACTOR, SHIFT_FRACTIONS, gnss_mask,
                                   max_error_per_window, outage_windows, rms, windows_with_gnss)
@@ -127,7 +128,7 @@ def _window_maxima(rec, traj: pd.DataFrame, epochs: pd.DataFrame | None, windows
 
 def outage_metric(rec, config: Mapping | None, calibration, outage_s: float, period_s: float,
                   t_nav_start_s: float, *, run=None, smoothed: bool = False,
-                  smoother_inputs=None) -> dict[str, Any]:
+                  smoother_inputs=None, bar: progress.Task | None = None) -> dict[str, Any]:
     """Run the three shifted patterns of one outage length; returns the metric and its parts.
 
     With ``smoothed=True`` each masked forward run is also smoothed (same mask, the forward solution
@@ -153,6 +154,8 @@ def outage_metric(rec, config: Mapping | None, calibration, outage_s: float, per
         windows, skipped = windows_with_gnss(windows, t_gnss, usable)
         skipped_all.extend(skipped)
         if not windows:
+            if bar is not None:
+                bar.advance(1, pattern=f"{outage_s:g} s outages, shift {frac:.2f} (no windows)")
             continue
         mask = gnss_mask(t_gnss, windows)
         t0 = time.perf_counter()
@@ -169,6 +172,8 @@ def outage_metric(rec, config: Mapping | None, calibration, outage_s: float, per
                 maxima_sm.extend(_window_maxima(rec, sm.trajectory, None, windows, reference,
                                                 imu_interval_s=smoother_inputs[0].interval_s).tolist())
         windows_all.extend(windows)
+        if bar is not None:
+            bar.advance(1, pattern=f"{outage_s:g} s outages, shift {frac:.2f}")
     return {"outage_s": outage_s, "period_s": period_s, "max_h_error_rms_m": rms(maxima),
             "max_h_error_m": maxima, "windows": windows_all, "skipped_windows": skipped_all,
             "reference": reference, "timing_s": timing,
@@ -201,6 +206,16 @@ def evaluate(rec, config: Mapping | None, calibration=None, outage_s: float | No
     sm_inputs = _smoother_inputs(rec, config, calibration, imu)
     timing["prefilter"] = time.perf_counter() - t0
     run = functools.partial(run_forward, imu=sm_inputs[0])
+    if outage_s is None:
+        lengths = [(o, PERIOD_FACTOR * o) for o in DEFAULT_OUTAGES_S]
+    else:
+        lengths = [(float(outage_s), float(period_s) if period_s is not None else PERIOD_FACTOR * float(outage_s))]
+    with progress.task("outage protocol", total=1 + len(SHIFT_FRACTIONS) * len(lengths)) as bar:
+        return _evaluate_patterns(rec, config, calibration, run, sm_inputs, lengths, timing, smoothed, bar)
+
+
+def _evaluate_patterns(rec, config, calibration, run, sm_inputs, lengths, timing, smoothed, bar) -> dict[str, Any]:
+    """The body of :func:`evaluate` after the prefilter: the unmasked run, then every pattern."""
     t0 = time.perf_counter()
     base = run(rec, config, calibration)
     timing["forward"] += time.perf_counter() - t0
@@ -219,14 +234,11 @@ def evaluate(rec, config: Mapping | None, calibration=None, outage_s: float | No
                           "smoothed_nees_mean": None}
         else:
             sm_metrics = smoothed_metrics(sm_base, rec, base.t_nav_start_s)
-    if outage_s is None:
-        lengths = [(o, PERIOD_FACTOR * o) for o in DEFAULT_OUTAGES_S]
-    else:
-        lengths = [(float(outage_s), float(period_s) if period_s is not None else PERIOD_FACTOR * float(outage_s))]
+    bar.advance(1, pattern="GNSS-aided run")
     outage, outage_sm, details = {}, {}, {}
     for length, period in lengths:
         part = outage_metric(rec, config, calibration, length, period, base.t_nav_start_s, run=run,
-                             smoothed=smoothed, smoother_inputs=sm_inputs)
+                             smoothed=smoothed, smoother_inputs=sm_inputs, bar=bar)
         key = f"{length:g}"
         outage[key] = part["max_h_error_rms_m"]
         details[key] = part

@@ -79,6 +79,7 @@ from typing import Any, Mapping
 import numpy as np
 import pandas as pd
 
+from bins500_graph.base import progress
 from bins500_graph.base.errors import Bins500Error
 from bins500_graph.base.tables import AXES, DTHETA_COLUMNS, DV_COLUMNS, IMU_COLUMNS, check_columns
 from bins500_graph.calibration.model import Calibration
@@ -296,17 +297,19 @@ def prefilter(imu: pd.DataFrame, calibration: Calibration | None,
     total_ok = 0
     total_over3 = 0
     clean = np.empty_like(raw)
-    for ch, (sensor, axis, _) in enumerate(CHANNELS):
-        x = raw[ch]
-        y = x if norm is None else x * norm  # a private array (raw is a copy of the input)
-        y, rows, channel_stats, n_ok, n_over3 = check.run(x, y, sensor, axis)
-        fault_rows += rows
-        total_ok += n_ok
-        total_over3 += n_over3
-        clean[ch] = y if norm is None else y / norm
-        stats["channels"][f"{sensor}_{axis}"] = channel_stats
-
-    out = _assemble(imu, clean, dt, calibration, cfg, temperature, t_s)
+    with progress.task("prefilter", total=len(CHANNELS) + 1) as bar:
+        for ch, (sensor, axis, _) in enumerate(CHANNELS):
+            x = raw[ch]
+            y = x if norm is None else x * norm  # a private array (raw is a copy of the input)
+            y, rows, channel_stats, n_ok, n_over3 = check.run(x, y, sensor, axis)
+            fault_rows += rows
+            total_ok += n_ok
+            total_over3 += n_over3
+            clean[ch] = y if norm is None else y / norm
+            stats["channels"][f"{sensor}_{axis}"] = channel_stats
+            bar.advance(1, channel=f"{sensor} {axis}")
+        out = _assemble(imu, clean, dt, calibration, cfg, temperature, t_s)
+        bar.advance(1, channel="calibration")
     stats["enabled"] = True
     stats["dt_nominal_s"] = dt_nom
     stats["predictor"] = {"kind": cfg.predictor, "offsets": offsets.tolist(),

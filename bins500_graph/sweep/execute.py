@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
+from bins500_graph.base import progress
 from bins500_graph.base.errors import Bins500Error
 from bins500_graph.sweep.matrix import SweepMatrix, load_matrix
 from bins500_graph.sweep.store import (RESULT_SCHEMA, remove_stale_temporaries, results_table, store_result,
@@ -139,25 +140,30 @@ def run_sweep(matrix: SweepMatrix | str | os.PathLike, out_dir: str | os.PathLik
     n_workers = (os.cpu_count() or 1) if n_workers is None else n_workers
     n_workers = min(n_workers, max(sum(t.error is None for t in todo), 1)) if n_workers else 0
     finished = {"n": 0}
+    bar = progress.Task("sweep variants", len(todo), progress.current_renderer())
 
     def on_done(outcome: dict) -> None:
         store_result(out, outcome)
         finished["n"] += 1
         row = outcome["result"]
+        bar.advance(1, last=f"{Path(row['recording']).name} {row['variant']}: {row['status']}")
         log.info("sweep: [%d/%d] %s %s: %s%s", finished["n"], len(todo), Path(row["recording"]).name,
                  row["variant"], row["status"], f" ({row['error']})" if row.get("error") else "")
 
     executor = "local"
-    for t in [t for t in todo if t.error is not None]:
-        on_done(run_task(t))  # invalid configuration: reported without a worker
-    todo_valid = [t for t in todo if t.error is None]
-    if todo_valid:
-        if scheduler:
-            executor = "dask"
-            info = _run_dask(todo_valid, scheduler, on_done)
-            n_workers = info["dask_workers"]
-        else:
-            _run_local(todo_valid, n_workers, on_done)
+    try:
+        for t in [t for t in todo if t.error is not None]:
+            on_done(run_task(t))  # invalid configuration: reported without a worker
+        todo_valid = [t for t in todo if t.error is None]
+        if todo_valid:
+            if scheduler:
+                executor = "dask"
+                info = _run_dask(todo_valid, scheduler, on_done)
+                n_workers = info["dask_workers"]
+            else:
+                _run_local(todo_valid, n_workers, on_done)
+    finally:
+        bar.close()
     stored = stored_results(out)
     rows = [stored[k] for k in dict.fromkeys(t.key for t in tasks) if k in stored]
     table = results_table(rows, matrix.axis_names)

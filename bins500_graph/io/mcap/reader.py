@@ -19,6 +19,7 @@ import zlib
 
 import numpy as np
 
+from bins500_graph.base import progress
 from bins500_graph.base.errors import Bins500Error
 from bins500_graph.base.tables import GNSS_COLUMNS, IMU_COLUMNS, TRUTH_GM_COLUMNS, Recording, empty_gnss
 from bins500_graph.io.mcap import cdr
@@ -216,8 +217,11 @@ def _collect_messages(c: Container, sinks: dict[int, _Sink]) -> None:
     """Decode every message of the sinks' channels into them, chunk by chunk in file order."""
     data = c.data
     view = memoryview(data)
+    chunks = sorted(c.summary.chunk_indexes, key=lambda ci: ci.chunk_start_offset)
+    bar = progress.Task("read", len(chunks), progress.current_renderer())
     try:
-        for ci in sorted(c.summary.chunk_indexes, key=lambda ci: ci.chunk_start_offset):
+        for ci in chunks:
+            bar.advance()
             if ci.message_index_offsets and not any(ch in ci.message_index_offsets for ch in sinks):
                 continue  # the chunk holds none of the wanted channels
             off = ci.chunk_start_offset
@@ -240,6 +244,7 @@ def _collect_messages(c: Container, sinks: dict[int, _Sink]) -> None:
             _walk_chunk(buf, sinks)
             del buf
     finally:
+        bar.close()
         view.release()
 
 
