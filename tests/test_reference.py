@@ -286,3 +286,17 @@ def test_reference_errors(drive, tmp_path):
     (tmp_path / "x.dat").write_text("1,2\n")
     with pytest.raises(Bins500Error, match="reference format"):
         load_reference(tmp_path / "x.dat", drive.meta)
+
+
+def test_parquet_reference_on_another_epoch(drive, tmp_path):
+    """A table on a time axis with its own t0_ns (as ``import onav --reference`` writes): moved to the
+    recording's epoch; ``sd_n/sd_e/sd_d`` read as the position sigmas."""
+    truth = drive.truth.iloc[::10].copy()
+    shift_ns = 2_500_000_000
+    table = truth.set_axis(truth.index - shift_ns / 1e9)
+    table["sd_n"] = 0.5
+    table.attrs = {"t0_ns": drive.meta.t0_ns + shift_ns}
+    table.to_parquet(tmp_path / "ref.parquet")
+    ref = load_reference(tmp_path / "ref.parquet", drive.meta)
+    _close_to_truth(ref, truth, atol_m=1e-6, vel=1e-12, att=1e-12)
+    assert (ref["sd_pos_n"] == 0.5).all() and ref["sd_pos_e"].isna().all()

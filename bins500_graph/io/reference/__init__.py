@@ -15,6 +15,9 @@ Sources (``fmt``, told apart by the file when not given; ``docs/reference.md``):
 ``sbet``
     An Applanix SBET (:mod:`bins500_graph.io.export.sbet`): GPS seconds of week, the week taken from the
     recording's start.
+``parquet``
+    A table on the recording's own time axis (index ``t_s``, ``attrs["t0_ns"]``; SI columns of
+    ``REFERENCE_COLUMNS``), e.g. the unit's own solution written by ``bins500 import onav --reference``.
 ``ros``
     A ROS 2 bag (``.db3``/folder/``.mcap``) or ROS 1 bag with ``nav_msgs/msg/Odometry``, or a
     ``sensor_msgs/msg/NavSatFix`` + ``sensor_msgs/msg/Imu`` (orientation) pair (:mod:`.ros`).
@@ -43,9 +46,11 @@ from bins500_graph.base.transform import R_en, R_to_quat, ecef_to_lla, lla_to_ec
 
 log = logging.getLogger(__name__)
 
-FORMATS = ("csv", "sbet", "ros")
+FORMATS = ("csv", "sbet", "ros", "parquet")
 _SUFFIX_FORMAT = {".csv": "csv", ".txt": "csv", ".yaml": "csv", ".yml": "csv", ".out": "sbet", ".sbet": "sbet",
-                  ".db3": "ros", ".bag": "ros", ".mcap": "ros"}
+                  ".db3": "ros", ".bag": "ros", ".mcap": "ros", ".parquet": "parquet"}
+#: sigma column names of other tables (``bins500 import onav --reference``) -> ours
+_SD_ALIASES = {"sd_n": "sd_pos_n", "sd_e": "sd_pos_e", "sd_d": "sd_pos_d"}
 
 
 def reference_format(path: Path) -> str:
@@ -88,6 +93,23 @@ def _rotation_rate_n(t_s: np.ndarray, R_nb: np.ndarray) -> np.ndarray:
     i1 = np.concatenate([[1], np.arange(2, k), [k - 1]])
     dR = np.einsum("kij,klj->kil", R_nb[i1], R_nb[i0])  # R(t1) R(t0)^T: the rotation in n over the step
     return quat_to_rotvec(R_to_quat(dR)) / (t_s[i1] - t_s[i0])[:, None]
+
+
+def _read_parquet(path: Path, meta: RecordingMeta) -> dict[str, Any]:
+    try:
+        df = pd.read_parquet(path)
+    except Exception as exc:  # noqa: BLE001 - pyarrow raises several types for a bad file
+        raise Bins500Error(f"cannot read the reference table ({type(exc).__name__}: {exc})", path) from None
+    df = df.rename(columns=_SD_ALIASES)
+    missing = [c for c in ("lat", "lon", "h") if c not in df.columns]
+    if missing:
+        raise Bins500Error(f"the reference table lacks columns {missing}", path)
+    t_s = df.index.to_numpy(np.float64)
+    t0 = df.attrs.get("t0_ns")
+    if t0 is not None and int(t0) != int(meta.t0_ns):  # another epoch: move to the recording's
+        t_s = t_s + (int(t0) - int(meta.t0_ns)) / 1e9
+    cols = {c: df[c].to_numpy(np.float64) for c in REFERENCE_COLUMNS if c in df.columns}
+    return {"times": {"t_s": t_s}, "columns": cols, "what": f"table {path.name}"}
 
 
 def carry_to_imu(cols: dict[str, np.ndarray], t_s: np.ndarray, lever_b: np.ndarray, path: Path) -> dict[str, np.ndarray]:
@@ -148,6 +170,8 @@ def load_reference(path: str | os.PathLike, meta: RecordingMeta, *, fmt: str | N
         from bins500_graph.io.reference.sbet import read_sbet_reference
 
         raw = read_sbet_reference(path, meta)
+    elif fmt == "parquet":
+        raw = _read_parquet(path, meta)
     elif fmt == "ros":
         from bins500_graph.io.reference.ros import read_ros_reference
 
