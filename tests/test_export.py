@@ -214,13 +214,14 @@ def test_gps_time_conversions_agree_with_datetime():
 
 
 @pytest.mark.parametrize("fmt", FORMATS)
-def test_cli_export_of_a_forward_run(fmt, tmp_path_factory, drive_file):
+def test_cli_export_of_a_forward_run(fmt, tmp_path_factory, drive_file, valid_summary):
     """The command on a real forward run: exit 0, one line, the file decodes to the run's epochs."""
     base = tmp_path_factory.getbasetemp() / "export_cli_run"
     if not (base / "summary.json").exists():
         rec = drive_file("figure8", duration_s=150.0, align_s=60.0, imu_rate_hz=100.0, seed=2)
         subprocess.run([sys.executable, "-m", "bins500_graph.cli.app", "forward", str(rec), "--out", str(base)],
                        check=True, capture_output=True)
+        valid_summary(base)
     out = tmp_path_factory.mktemp("exp") / f"t.{fmt}"
     done = subprocess.run([sys.executable, "-m", "bins500_graph.cli.app", "export", str(base), "--format", fmt,
                            "-o", str(out)], capture_output=True, text=True)

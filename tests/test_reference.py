@@ -65,7 +65,7 @@ def test_export_csv_read_back_as_reference(drive, tmp_path):
     assert ref.attrs["source"]["columns"] == ["lat", "lon", "h", "vel_n", "vel_e", "vel_d", "roll", "pitch", "heading"]
 
 
-def test_acceptance_evaluate_reference_equals_truth(drive, tmp_path):
+def test_acceptance_evaluate_reference_equals_truth(drive, tmp_path, valid_summary):
     """evaluate vs truth == evaluate on the drive without truth, --reference the exported truth (1 mm)."""
     with_truth = write_recording(tmp_path / "truth.mcap", drive)
     without = write_recording(tmp_path / "no_truth.mcap", drive.replace(truth=None))
@@ -76,7 +76,7 @@ def test_acceptance_evaluate_reference_equals_truth(drive, tmp_path):
         done = subprocess.run([sys.executable, "-m", "bins500_graph.cli.app", "evaluate", str(rec), "--outage", "30",
                                "--period", "90", "--out", str(out), *extra], capture_output=True, text=True)
         assert done.returncode == 0, done.stderr
-        runs[name] = json.loads((out / "summary.json").read_text())
+        runs[name] = valid_summary(out)
     a, b = runs["truth"], runs["reference"]
     assert a["reference"] == "truth" and b["reference"] == "reference"
     assert b["reference_trajectory"]["rows"] == len(drive.truth)
@@ -87,6 +87,24 @@ def test_acceptance_evaluate_reference_equals_truth(drive, tmp_path):
         assert abs(a[block]["outage"]["30"] - b[block]["outage"]["30"]) < 1e-3
     for key in ("forward_nees_mean", "smoothed_nees_mean"):
         assert b["consistency"][key] == pytest.approx(a["consistency"][key], rel=1e-6)
+
+
+def test_forward_reference(drive, tmp_path, valid_summary):
+    """forward --reference on the drive without truth: the errors of forward against truth."""
+    csv = _export(drive, drive.truth, tmp_path / "truth.csv")
+    runs = {}
+    for name, rec, extra in (("truth", write_recording(tmp_path / "t.mcap", drive), []),
+                             ("reference", write_recording(tmp_path / "n.mcap", drive.replace(truth=None)),
+                              ["--reference", str(csv)])):
+        done = subprocess.run([sys.executable, "-m", "bins500_graph.cli.app", "forward", str(rec), "--out",
+                               str(tmp_path / name), *extra], capture_output=True, text=True)
+        assert done.returncode == 0, done.stderr
+        runs[name] = valid_summary(tmp_path / name)
+    assert runs["reference"]["reference"] == "reference" and runs["truth"]["reference"] == "truth"
+    for key in ("pos_rms_h_m", "vel_rms_h_mps"):
+        assert abs(runs["truth"]["forward"][key] - runs["reference"]["forward"][key]) < 1e-3
+    assert runs["reference"]["consistency"]["forward_nees_mean"] == pytest.approx(
+        runs["truth"]["consistency"]["forward_nees_mean"], rel=1e-6)
 
 
 def _moved(truth, lever_b):
