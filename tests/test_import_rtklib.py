@@ -136,6 +136,7 @@ def test_installation_file_of_the_drive():
     np.testing.assert_allclose(inst.lever_imu_to_ant_b, expected_R.T @ np.array([0.0, -0.05, 0.0]), atol=1e-15)
     assert inst.imu_time_offset_s == -0.125
     assert inst.height.reference == "msl" and inst.height.geoid_undulation_m == -17.0
+    assert inst.vehicle == "land" and inst.meta().vehicle == "land"  # a car
     # the README's static specific force in IMU axes rotates to nearly straight up in the vehicle
     f_v = inst.R_vb @ np.array([1.15, 0.30, 9.86])
     assert abs(f_v[0]) < 0.05 and f_v[2] < -9.9  # |f_v_y| = 0.3 m/s^2: 1.7 deg of road camber

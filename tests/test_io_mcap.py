@@ -97,7 +97,7 @@ def synthetic_recording(duration_s: float = 3.0, imu_rate_hz: int = 1000, seed: 
                           output=output, gnss_receiver="test-rx", preset="bins500"),
         installation=InstallationMeta(
             R_vb=Rotation.from_euler("xyz", [0.3, -0.2, 1.7], degrees=True).as_matrix(),
-            lever_imu_to_ant_b=np.array([0.52, -0.21, -1.13])),
+            lever_imu_to_ant_b=np.array([0.52, -0.21, -1.13]), vehicle="pedestrian"),
         factory_calibration={"schema_version": 1, "unit": "SN-0042",
                              "gyro": {"bias_x_dph": 0.11, "scale_z_ppm": -35.0, "misalign_xy_arcsec": 12.5},
                              "accel": {"bias_z_mg": 0.08}, "temp_ref_c": 25.0, "history": [1, 2, 3]},
@@ -141,6 +141,7 @@ def assert_meta_equal(a: RecordingMeta, b: RecordingMeta) -> None:
     assert a.sensor == b.sensor
     np.testing.assert_array_equal(a.installation.R_vb, b.installation.R_vb)
     np.testing.assert_array_equal(a.installation.lever_imu_to_ant_b, b.installation.lever_imu_to_ant_b)
+    assert a.installation.vehicle == b.installation.vehicle
     for name in ("source", "factory_calibration", "true_sensor_errors", "alignment", "gnss_rate_hz",
                  "t0_ns", "time_system", "height_reference"):
         assert getattr(a, name) == getattr(b, name), name
@@ -180,6 +181,12 @@ def test_round_trip_is_exact(rec, rec_path):
     pd.testing.assert_frame_equal(back.temperature, rec.temperature)
     assert_meta_equal(back.meta, rec.meta)
     assert back.meta.source == rec.meta.source  # a clean recording gets no repair log
+
+
+def test_vehicle_is_checked_and_defaults_to_unknown():
+    assert InstallationMeta().vehicle == "unknown"
+    with pytest.raises(Bins500Error, match="vehicle 'car' unknown"):
+        InstallationMeta(vehicle="car")
 
 
 def test_round_trip_without_truth_flag(rec_path):

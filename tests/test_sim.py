@@ -258,6 +258,24 @@ def test_demo_profile_follows_the_cyclogram():
     assert longer.duration_s == 3600.0 and longer.accel.end_s > 3000.0
 
 
+def test_walk_profile_is_a_walk():
+    from bins500_graph.sim.profiles import PROFILE_VEHICLE, WALK_MAX_TURN_RATE_RPS
+
+    prof = build_profile("walk", seed=2)
+    assert prof.duration_s == 600.0 and prof.align_s == 5.0
+    traj = Trajectory.from_profile(prof, lat0=0.97, lon0=0.65, h0=200.0)
+    t = np.arange(0.0, 600.0, 0.1)
+    ev = traj.evaluate(t)
+    assert np.all(ev["speed"][t <= 5.0] == 0.0)
+    walking = ev["speed"] > 0.5
+    assert 1.1 <= np.median(ev["speed"][walking]) <= 1.7 and ev["speed"].max() <= 1.7 + 1e-9
+    assert np.any((t > 10.0) & (ev["speed"] < 1e-9))  # stops
+    yaw_rate, _, _ = prof.yaw_rate.evaluate(t)
+    assert yaw_rate.max() > 0.3 and yaw_rate.min() < -0.3 and np.abs(yaw_rate).max() <= WALK_MAX_TURN_RATE_RPS + 1e-12
+    assert np.all(ev["pitch_v"] == 0.0)
+    assert PROFILE_VEHICLE["walk"] == "pedestrian"
+
+
 def test_bad_profile_inputs():
     with pytest.raises(Bins500Error):
         build_profile("circle")

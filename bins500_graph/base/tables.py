@@ -59,6 +59,11 @@ TEMPERATURE_COLUMNS = ("temp_c",)  # IMU temperature [deg C]
 REFERENCE_SD_COLUMNS = ("sd_pos_n", "sd_pos_e", "sd_pos_d", "sd_vel_n", "sd_vel_e", "sd_vel_d") + EULER_SD_COLUMNS
 REFERENCE_COLUMNS = NAV_COLUMNS + REFERENCE_SD_COLUMNS
 
+#: what carries the IMU (``InstallationMeta.vehicle``): ``land`` a wheeled land vehicle (car, truck, rover:
+#: its heading follows the course over ground, non-holonomic), ``pedestrian`` a person on foot (handheld,
+#: body-worn: the heading need not follow the course), ``air``, ``marine``, ``unknown`` (not stated)
+VEHICLES = ("unknown", "land", "pedestrian", "air", "marine")
+
 
 @dataclass(frozen=True)
 class SensorMeta:
@@ -81,11 +86,17 @@ class InstallationMeta:
     """Mounting of the IMU in the vehicle and the lever arms.
 
     ``R_vb`` rotates IMU-body vectors into the vehicle frame (3, 3); ``lever_imu_to_ant_b`` [m]
-    is the GNSS antenna phase centre relative to the IMU origin, in IMU axes.
+    is the GNSS antenna phase centre relative to the IMU origin, in IMU axes; ``vehicle`` says what
+    carries the IMU (:data:`VEHICLES`).
     """
 
     R_vb: np.ndarray = field(default_factory=lambda: np.eye(3))
     lever_imu_to_ant_b: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    vehicle: str = "unknown"
+
+    def __post_init__(self):
+        if self.vehicle not in VEHICLES:
+            raise Bins500Error(f"installation vehicle {self.vehicle!r} unknown (one of {', '.join(VEHICLES)})")
 
 
 @dataclass(frozen=True)

@@ -116,7 +116,7 @@ def _main(verbose: bool = typer.Option(False, "--verbose", "-v", help="Log progr
 
 @app.command()
 def simulate(
-    profile: str = typer.Option("demo", help="demo, figure8, straight, static or sine."),
+    profile: str = typer.Option("demo", help="demo, figure8, straight, static, sine or walk."),
     duration: Optional[float] = typer.Option(None, help="Total duration [s]; lengthens or cuts the profile."),
     align_s: Optional[float] = typer.Option(None, "--align-s", help="Initial standstill for alignment [s]."),
     imu_rate: float = typer.Option(1000.0, "--imu-rate", help="IMU rate [Hz]."),

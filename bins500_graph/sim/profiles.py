@@ -32,6 +32,14 @@ A profile is a deterministic sequence of manoeuvres drawn from the seed (:func:`
     half-periods are cosines); the mean speed is 10 m/s.  The 10 m/s sine-motion drive of published
     GNSS/INS filter comparisons; a bench that wants the drive to start in motion drops the run-up
     (:data:`SINE_RUNUP_S`).
+``walk``
+    A person on foot with a handheld or body-worn unit: a short standstill (``align_s`` default 5 s),
+    then walking at about 1.4 m/s (1.1-1.7 m/s, changes at 0.5 m/s^2) along straight legs of 15-60 s
+    with turns of 30-180 deg at up to 0.6 rad/s and stops of 3-10 s now and then; level ground;
+    default 600 s.  Gait-free: the body moves smoothly along the path and points along it (the
+    heading equals the course; no step accelerations, no sway), which is the part of a walk an
+    alignment from the course has to handle; the recording's vehicle is ``pedestrian``
+    (:data:`PROFILE_VEHICLE`), so the filter does not know that the heading follows the course.
 
 ``duration_s`` lengthens a profile (the driving pattern repeats, with new random parameters from
 the same seeded stream) or cuts it (the recording then ends mid-manoeuvre).
@@ -51,10 +59,20 @@ import numpy as np
 
 from bins500_graph.base.errors import Bins500Error
 
-PROFILES = ("demo", "figure8", "straight", "static", "sine")
+PROFILES = ("demo", "figure8", "straight", "static", "sine", "walk")
 # default total duration and standstill for alignment [s]
-DEFAULT_DURATION_S = {"demo": 1800.0, "figure8": 600.0, "straight": 1800.0, "static": 7200.0, "sine": 2400.0}
-DEFAULT_ALIGN_S = {"demo": 600.0, "figure8": 120.0, "straight": 300.0, "static": 600.0, "sine": 0.0}
+DEFAULT_DURATION_S = {"demo": 1800.0, "figure8": 600.0, "straight": 1800.0, "static": 7200.0, "sine": 2400.0,
+                      "walk": 600.0}
+DEFAULT_ALIGN_S = {"demo": 600.0, "figure8": 120.0, "straight": 300.0, "static": 600.0, "sine": 0.0, "walk": 5.0}
+#: what carries the IMU in each profile (the recording's ``installation.vehicle``); "land" where not listed
+PROFILE_VEHICLE = {"walk": "pedestrian"}
+# the walk profile: mean speed and its range, speed changes, turn rate, legs and stops
+WALK_SPEED_MPS = 1.4
+WALK_SPEED_RANGE_MPS = (1.1, 1.7)
+WALK_ACCEL_MPS2 = 0.5
+WALK_MAX_TURN_RATE_RPS = 0.6
+WALK_LEG_S = (15.0, 60.0)
+WALK_STOP_S = (3.0, 10.0)
 # the sine profile: mean speed, speed amplitude and period, yaw-rate amplitude and period, pull-away
 SINE_SPEED_MPS = 10.0
 SINE_SPEED_AMPLITUDE_MPS = 2.0
@@ -333,6 +351,24 @@ def _sine_pattern(plan: _Planner, end_s: float) -> None:
     plan.t = max(plan.t, end_s)
 
 
+def _walk_pattern(plan: _Planner, rng: np.random.Generator, end_s: float) -> None:
+    """Walking: legs at 1.1-1.7 m/s, turns both ways, a stop every few legs (module docstring)."""
+    plan.change_speed(WALK_SPEED_MPS, WALK_ACCEL_MPS2, ramp_s=1.0)
+    k = 0
+    while plan.t < end_s:
+        k += 1
+        plan.cruise(rng.uniform(*WALK_LEG_S))
+        if k % 4 == 0:
+            plan.change_speed(0.0, WALK_ACCEL_MPS2, ramp_s=1.0)
+            plan.cruise(rng.uniform(*WALK_STOP_S))
+            plan.change_speed(rng.uniform(*WALK_SPEED_RANGE_MPS), WALK_ACCEL_MPS2, ramp_s=1.0)
+        elif k % 2 == 0:
+            plan.change_speed(rng.uniform(*WALK_SPEED_RANGE_MPS), WALK_ACCEL_MPS2, ramp_s=1.0)
+        angle = np.radians(rng.uniform(30.0, 180.0)) * rng.choice([-1.0, 1.0])
+        plan.turn(angle, lateral_accel_mps2=WALK_MAX_TURN_RATE_RPS * plan.speed, max_rate_rps=WALK_MAX_TURN_RATE_RPS,
+                  ramp_s=1.0)
+
+
 def _demo_outages(rng: np.random.Generator, align_s: float, duration_s: float) -> list:
     """Urban GNSS outages of 10-60 s after alignment, about one per 200 s of driving, not overlapping."""
     drive_s = duration_s - align_s
@@ -355,7 +391,7 @@ def build_profile(name: str, *, duration_s: float | None = None, align_s: float 
 
     Parameters
     ----------
-    name : {"demo", "figure8", "straight", "static", "sine"}
+    name : {"demo", "figure8", "straight", "static", "sine", "walk"}
     duration_s : float, optional
         Total duration [s]; default per profile (:data:`DEFAULT_DURATION_S`).
     align_s : float, optional
@@ -392,6 +428,8 @@ def build_profile(name: str, *, duration_s: float | None = None, align_s: float 
         _straight_pattern(plan, rng, duration)
     elif name == "sine":
         _sine_pattern(plan, duration)
+    elif name == "walk":
+        _walk_pattern(plan, rng, duration)
     accel, yaw_rate, pitch = plan.signals()
     return Profile(name=name, duration_s=duration, align_s=align, accel=accel, yaw_rate=yaw_rate,
                    pitch=pitch, heading0=heading0, gnss_outages_s=outages, manoeuvres=plan.log)

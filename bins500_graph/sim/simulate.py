@@ -126,7 +126,7 @@ def simulate(profile: str = "demo", *, duration_s: float | None = None, align_s:
 
     Parameters
     ----------
-    profile : {"demo", "figure8", "straight", "static"}
+    profile : {"demo", "figure8", "straight", "static", "sine", "walk"}
     duration_s, align_s : float, optional
         Total duration and initial standstill [s]; profile defaults when None.
     imu_rate_hz, gnss_rate_hz, truth_rate_hz : float
@@ -284,7 +284,8 @@ def simulate(profile: str = "demo", *, duration_s: float | None = None, align_s:
         source=source,
         sensor=SensorMeta(model=model, serial=factory.unit_serial, imu_rate_hz=imu_rate, output="increments",
                           gnss_receiver=preset.gnss_receiver, preset=preset.name),
-        installation=InstallationMeta(R_vb=R_vb, lever_imu_to_ant_b=lever_b),
+        installation=InstallationMeta(R_vb=R_vb, lever_imu_to_ant_b=lever_b,
+                                      vehicle=_profiles.PROFILE_VEHICLE.get(profile, "land")),
         factory_calibration=calibration_to_dict(factory),
         true_sensor_errors=true_errors,
         alignment={"coarse_s": _profiles.coarse_alignment_s(align), "fine_s": align,

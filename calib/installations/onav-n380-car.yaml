@@ -5,6 +5,7 @@
 # 2021-04-27 drive (bench/bench_onav.py prints it: [-1.49, 0.07, -0.70] m, spread 0.4/0.3/0.7 m).
 schema_version: 1
 description: "onavdata HGuide n380 car drives (case axes = vehicle FRD; lever arm estimated from the unit's solution)"
+vehicle: land                      # a car: the heading follows the course over ground
 sensor:
   model: "Honeywell HGuide n380"
   serial: "onavdata-n380"

@@ -5,6 +5,7 @@ with the unit in every key (``calib/installations/*.yaml``; ``docs/importers.md`
 
     schema_version: 1
     description: "..."
+    vehicle: land                              # land, pedestrian, air, marine or unknown (the default)
     sensor: {model: "...", serial: "...", gnss_receiver: "..."}
     imu_mounting:
       rpy_deg: [180.0, 0.0, 180.0]            # nominal IMU axes in the vehicle frame
@@ -56,7 +57,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from bins500_graph.base.errors import Bins500Error
-from bins500_graph.base.tables import FIX_RTK_FIXED, InstallationMeta, SensorMeta
+from bins500_graph.base.tables import FIX_RTK_FIXED, VEHICLES, InstallationMeta, SensorMeta
 from bins500_graph.base.transform import rpy_to_R
 from bins500_graph.base.units import DEG_TO_RAD
 from bins500_graph.calibration.file import calibration_to_dict, new_provenance
@@ -70,7 +71,7 @@ SCHEMA_VERSION = 1
 GPS_EPOCH_UNIX_S = 315_964_800  # 1980-01-06T00:00:00 on the 1970 calendar (GPST has no leap seconds)
 GPS_EPOCH_UNIX_NS = GPS_EPOCH_UNIX_S * 1_000_000_000
 
-_TOP_KEYS = ("schema_version", "description", "sensor", "imu_mounting", "lever_arms_m",
+_TOP_KEYS = ("schema_version", "description", "vehicle", "sensor", "imu_mounting", "lever_arms_m",
              "lever_imu_to_ant_b_m", "time", "height")
 _SENSOR_KEYS = ("model", "serial", "gnss_receiver")
 _MOUNT_KEYS = ("rpy_deg", "boresight_rpy_deg")
@@ -116,6 +117,8 @@ class Installation:
     height : HeightSpec
     sensor : dict
         ``model``, ``serial``, ``gnss_receiver`` (strings) where given.
+    vehicle : str
+        What carries the IMU (:data:`~bins500_graph.base.tables.VEHICLES`; default ``unknown``).
     content : dict
         The file's content as loaded (for provenance); ``path`` and ``sha256`` of the file.
     """
@@ -125,6 +128,7 @@ class Installation:
     imu_time_offset_s: float = 0.0
     height: HeightSpec = field(default_factory=HeightSpec)
     sensor: dict[str, str] = field(default_factory=dict)
+    vehicle: str = "unknown"
     content: dict[str, Any] = field(default_factory=dict)
     path: str | None = None
     sha256: str | None = None
@@ -132,7 +136,8 @@ class Installation:
     def meta(self) -> InstallationMeta:
         """The recording's :class:`~bins500_graph.base.tables.InstallationMeta`."""
         return InstallationMeta(R_vb=np.array(self.R_vb, dtype=float),
-                                lever_imu_to_ant_b=np.array(self.lever_imu_to_ant_b, dtype=float))
+                                lever_imu_to_ant_b=np.array(self.lever_imu_to_ant_b, dtype=float),
+                                vehicle=self.vehicle)
 
     def sensor_meta(self, imu_rate_hz: float, output: str, *, default_model: str = "unknown",
                     default_serial: str = "unknown", default_receiver: str = "unknown") -> SensorMeta:
@@ -147,7 +152,7 @@ class Installation:
         return {"path": self.path, "sha256": self.sha256, "content": copy.deepcopy(self.content),
                 "R_vb": np.asarray(self.R_vb).round(12).tolist(),
                 "lever_imu_to_ant_b_m": np.asarray(self.lever_imu_to_ant_b).round(12).tolist(),
-                "imu_time_offset_s": self.imu_time_offset_s,
+                "imu_time_offset_s": self.imu_time_offset_s, "vehicle": self.vehicle,
                 "height_reference": self.height.reference,
                 "geoid_undulation_m": self.height.geoid_undulation_m}
 
@@ -259,6 +264,10 @@ def installation_from_dict(content: Mapping[str, Any], path=None) -> Installatio
                 fail(f"sensor.{key} must be a string, got {value!r}", path)
             sensor[key] = str(value)
 
+    vehicle = content.get("vehicle", "unknown")
+    if vehicle not in VEHICLES:
+        fail(f"vehicle {vehicle!r} unknown (one of {', '.join(VEHICLES)})", path)
+
     R_vb = np.eye(3)
     if "imu_mounting" in content:
         mounting = check_keys(content["imu_mounting"], _MOUNT_KEYS, "imu_mounting", path)
@@ -294,7 +303,7 @@ def installation_from_dict(content: Mapping[str, Any], path=None) -> Installatio
     if "height" in content:
         height = parse_height(content["height"], "height", path)
     return Installation(R_vb=R_vb, lever_imu_to_ant_b=lever_b, imu_time_offset_s=offset_s,
-                        height=height, sensor=sensor, content=copy.deepcopy(dict(content)),
+                        height=height, sensor=sensor, vehicle=str(vehicle), content=copy.deepcopy(dict(content)),
                         path=None if path is None else os.fspath(path))
 
 

@@ -64,7 +64,8 @@ def meta_records(rec: Recording, statistics: dict[str, Any]) -> list[tuple[str, 
     meta = rec.meta
     sensor = dataclasses.asdict(meta.sensor)
     installation = {"R_vb": np.asarray(meta.installation.R_vb, dtype=float),
-                    "lever_imu_to_ant_b_m": np.asarray(meta.installation.lever_imu_to_ant_b, dtype=float)}
+                    "lever_imu_to_ant_b_m": np.asarray(meta.installation.lever_imu_to_ant_b, dtype=float),
+                    "vehicle": meta.installation.vehicle}
     recording = {"t0_ns": int(meta.t0_ns), "time_system": meta.time_system,
                  "height_reference": meta.height_reference, "gnss_rate_hz": meta.gnss_rate_hz}
     records = [("bins500", {"format": FORMAT_NAME, "format_version": str(FORMAT_VERSION),
@@ -119,8 +120,9 @@ def meta_from_records(records: dict[str, dict[str, str]], path) -> RecordingMeta
     try:
         installation = InstallationMeta(
             R_vb=np.asarray(inst["R_vb"], dtype=float).reshape(3, 3),
-            lever_imu_to_ant_b=np.asarray(inst["lever_imu_to_ant_b_m"], dtype=float).reshape(3))
-    except (KeyError, TypeError, ValueError) as exc:
+            lever_imu_to_ant_b=np.asarray(inst["lever_imu_to_ant_b_m"], dtype=float).reshape(3),
+            vehicle=str(inst.get("vehicle", "unknown")))  # absent in recordings written before it existed
+    except (KeyError, TypeError, ValueError, Bins500Error) as exc:
         raise Bins500Error(f"corrupt 'installation' metadata record ({exc})", path) from None
     return RecordingMeta(
         source=load("source", False) or {},
