@@ -16,7 +16,7 @@ import pandas as pd
 
 
 FLAG_COLUMNS = ("t_start_s", "t_end_s", "source", "kind", "severity", "count", "detail")
-FLAG_SOURCES = ("prefilter", "reader", "gnss", "monitor", "clock", "smoother")
+FLAG_SOURCES = ("prefilter", "reader", "gnss", "monitor", "clock", "filter", "smoother")
 FLAG_SEVERITIES = ("note", "repair", "degraded")
 #: a prefilter fault kind -> severity when it was not repaired (a repaired one is ``repair``)
 _PREFILTER_SEVERITY = {"spike": "degraded", "stuck": "degraded", "dropped": "degraded",
@@ -111,7 +111,7 @@ def merge_flags(flags: pd.DataFrame, gap_s: float = MERGE_GAP_S) -> pd.DataFrame
 
 def build_flags(*, t_end_s: float, dt_nom_s: float, prefilter_faults: Any = None, repairs: Any = None,
                 innovations: pd.DataFrame | None = None, monitor_events: Any = None, monitor_span_s: float = 0.0,
-                clock_windows: Any = None, recovery_updates: int = RECOVERY_UPDATES,
+                clock_windows: Any = None, events: Any = None, recovery_updates: int = RECOVERY_UPDATES,
                 merge_gap_s: float = MERGE_GAP_S, degraded_pad_s: float | None = None) -> pd.DataFrame:
     """The flag table of one run (vectorised; a few rows per fault event).
 
@@ -131,6 +131,9 @@ def build_flags(*, t_end_s: float, dt_nom_s: float, prefilter_faults: Any = None
     monitor_span_s : float  span before a monitor event that its running NIS mean covers [s]
     clock_windows : DataFrame, optional  significant GNSS time-offset windows (``t_start_s, t_end_s,
         offset_ms, sd_ms``)
+    events : list of dict, optional
+        Rows the run decided itself (keys :data:`FLAG_COLUMNS`: the forward filter's re-initialisations and
+        input repairs, source ``filter``); a ``degraded`` one lasts at least until the GNSS updates recover.
     degraded_pad_s : float, optional
         Instead of the recovery of the GNSS updates (a forward filter's), widen degraded prefilter
         segments by this much on both sides (a two-sided smoother spreads a fault both ways).
@@ -197,6 +200,13 @@ def build_flags(*, t_end_s: float, dt_nom_s: float, prefilter_faults: Any = None
                   + cw["sd_ms"].map("{:.1f}".format) + " ms")
         parts.append(flag_frame(cw["t_start_s"], cw["t_end_s"], ["clock"] * len(cw),
                                  ["gnss_time_offset"] * len(cw), ["degraded"] * len(cw), np.ones(len(cw)), detail))
+    if events:
+        ev = pd.DataFrame(list(events), columns=list(FLAG_COLUMNS))
+        t1 = ev["t_end_s"].to_numpy(float)
+        if degraded_pad_s is None:
+            t1 = _extend_to_recovery(t1, (ev["severity"] == "degraded").to_numpy(), rec_t, rec_end, t_end_s)
+        parts.append(flag_frame(ev["t_start_s"], t1, ev["source"], ev["kind"], ev["severity"], ev["count"],
+                                ev["detail"]))
     if not parts:
         return empty_flags()
     return merge_flags(pd.concat(parts, ignore_index=True), merge_gap_s)

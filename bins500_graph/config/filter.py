@@ -170,7 +170,7 @@ class GnssSettings:
     vel_sd_scale: float
     pos_sd_floor_m: float
     vel_sd_floor_mps: float
-    vel_sd_default_mps: float  # where the receiver gives no velocity sigma
+    vel_sd_default_mps: float | None  # where the receiver gives no velocity sigma; None: by fix type
     max_gap_s: float  # longer without a used GNSS update: mode ins_autonomous
 
     @classmethod
@@ -178,7 +178,8 @@ class GnssSettings:
         return cls(use_position=bool(g["use_position"]), use_velocity=bool(g["use_velocity"]),
                    min_fix=int(g["min_fix"]), pos_sd_scale=float(g["pos_sd_scale"]),
                    vel_sd_scale=float(g["vel_sd_scale"]), pos_sd_floor_m=float(g["pos_sd_floor_m"]),
-                   vel_sd_floor_mps=float(g["vel_sd_floor_mps"]), vel_sd_default_mps=float(g["vel_sd_default_mps"]),
+                   vel_sd_floor_mps=float(g["vel_sd_floor_mps"]), vel_sd_default_mps=(None if g["vel_sd_default_mps"] is None
+                                                     else float(g["vel_sd_default_mps"])),
                    max_gap_s=float(g["max_gap_s"]))
 
 

@@ -171,7 +171,7 @@ def assemble(model: ErrorModel, rec: Recording, clean: CleanImu, mode_df: pd.Dat
     flags = build_flags(t_end_s=float(t[-1]), dt_nom_s=float(dt_nom), prefilter_faults=clean.faults,
                         repairs=(rec.meta.source or {}).get("repairs"), innovations=innov,
                         monitor_events=monitor.events, monitor_span_s=g_dt / max(monitor.alpha, 1e-9),
-                        clock_windows=clock_windows)
+                        clock_windows=clock_windows, events=recorder.flags)
     info["flags"] = flag_counts(flags)
     info.update({"t_nav_start_s": t_nav_start,
                  "update_counts": {f"{k}:{s}": int(v) for (k, s), v in counts.items()},

@@ -136,8 +136,7 @@ def navigate(model: ErrorModel, ctx: RunContext, updater: RobustUpdater, monitor
                 fix = GnssPosition(g.lat[gi], g.lon[gi], g.h[gi], sd_pos, tg, ctx.lever_b)
                 used |= update(model, updater, monitor, ctx.recorder, tg, fix, use_robust, clock)
             if gs.use_velocity and np.all(np.isfinite(g.vel_n[gi])):
-                sd_vel = g.sd_vel_n[gi]
-                sd_vel = np.where(np.isfinite(sd_vel), sd_vel * gs.vel_sd_scale, gs.vel_sd_default_mps)
+                sd_vel = g.sd_vel_n[gi] * gs.vel_sd_scale  # finite: missing sigmas took the defaults (inputs)
                 fix = GnssVelocity(g.vel_n[gi], np.maximum(sd_vel, gs.vel_sd_floor_mps), g.acc_n[gi], ctx.lever_b)
                 used |= update(model, updater, monitor, ctx.recorder, tg, fix, use_robust, clock)
         if used:

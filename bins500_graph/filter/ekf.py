@@ -76,10 +76,17 @@ class RobustUpdater:
 
     def update(self, P: np.ndarray, z: np.ndarray, H: np.ndarray, R: np.ndarray, kind: str,
                robust: bool = True) -> UpdateOutcome:
-        """Update ``P`` in place; returns the outcome with the state correction ``dx`` (n,) or None."""
+        """Update ``P`` in place; returns the outcome with the state correction ``dx`` (n,) or None.
+
+        A measurement with a non-finite innovation, Jacobian or noise (or a non-finite innovation
+        covariance) is rejected with NIS NaN: a NaN never enters ``P`` through an update."""
         m = z.shape[0]
+        if not (np.all(np.isfinite(z)) and np.all(np.isfinite(H)) and np.all(np.isfinite(R))):
+            return UpdateOutcome(float("nan"), m, "rejected", 1.0, None)
         PHt = P @ H.T
         S = H @ PHt + R
+        if not np.all(np.isfinite(S)):
+            return UpdateOutcome(float("nan"), m, "rejected", 1.0, None)
         try:
             S_chol = np.linalg.cholesky(S)
         except np.linalg.LinAlgError:

@@ -68,6 +68,7 @@ def initialise(model: ErrorModel, ctx: RunContext, init: str | None,
     Returns ``(t_nav_start, t_updates_from)`` [s]: navigation is declared from the first, GNSS updates
     are processed after the second.
     """
+    note_input_repairs(ctx)
     if init == "truth":
         return start_from_truth(model, ctx)
     a = ctx.settings.alignment
@@ -84,6 +85,16 @@ def initialise(model: ErrorModel, ctx: RunContext, init: str | None,
     if aligner is not model:
         model.take_over(aligner)
     return t_nav_start, t_nav_start
+
+
+def note_input_repairs(ctx: RunContext) -> None:
+    """Record the GNSS sigmas the inputs filled with the defaults by fix type (:func:`~bins500_graph.filter.
+    inputs.gnss_inputs`): ``info["gnss_sigma_defaults"]`` and a ``gnss/gnss_sigma_default`` repair flag."""
+    filled = ctx.gnss.sigma_defaults
+    if filled:
+        ctx.info["gnss_sigma_defaults"] = dict(filled)
+        ctx.recorder.flag(filled["t_first_s"], filled["t_last_s"], "gnss", "gnss_sigma_default", "repair",
+                          filled["message"], count=max(filled["position"], filled["velocity"]))
 
 
 def start_from_truth(model: ErrorModel, ctx: RunContext) -> tuple[float, float]:

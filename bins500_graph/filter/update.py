@@ -30,10 +30,18 @@ INNOVATION_COLUMNS = ("t_s", "kind", "nis", "dof", "status", "inflation", "nu_0"
 
 
 class Recorder:
-    """Collects one row per measurement update attempt (:data:`INNOVATION_COLUMNS`)."""
+    """Collects one row per measurement update attempt (:data:`INNOVATION_COLUMNS`) and the flag rows
+    of events the run itself decides (re-initialisations, repairs of its inputs: :meth:`flag`)."""
 
     def __init__(self):
         self.innov: list[dict] = []
+        self.flags: list[dict] = []
+
+    def flag(self, t_start_s: float, t_end_s: float, source: str, kind: str, severity: str, detail: str,
+             count: int = 1) -> None:
+        """One row of the flag table (:data:`bins500_graph.base.flags.FLAG_COLUMNS`)."""
+        self.flags.append({"t_start_s": float(t_start_s), "t_end_s": float(t_end_s), "source": source, "kind": kind,
+                           "severity": severity, "count": int(count), "detail": detail})
 
     def innovation(self, t_s, kind, outcome, z, S_diag):
         nu = z / np.sqrt(np.maximum(S_diag, 1e-300))

@@ -58,7 +58,8 @@ gnss:
   vel_sd_scale: 1.0
   pos_sd_floor_m: 0.005
   vel_sd_floor_mps: 0.005
-  vel_sd_default_mps: 0.05           # where the receiver gives no velocity sigma
+  vel_sd_default_mps: null           # where the receiver gives a velocity but no sigma; null: the
+                                     # documented defaults by fix type (docs/importers.md), as for positions
   max_gap_s: 2.5                     # longer without a used GNSS update: mode ins_autonomous
 robust:
   enabled: true
@@ -79,5 +80,6 @@ _schema:
   alignment.coarse_s: {type: float, nullable: true, min: 0.0}
   alignment.fine_s: {type: float, nullable: true, min: 0.0}
   gnss.min_fix: {min: 0, max: 4}
+  gnss.vel_sd_default_mps: {type: float, nullable: true, min: 0.0}
   robust.gate_inflate_prob: {min: 0.0, max: 1.0}
   robust.gate_reject_prob: {min: 0.0, max: 1.0}
