@@ -61,11 +61,15 @@ class AlignmentSettings:
     alignment_point_sd_m: float  # known-position observation sigma
     earth_rate_observation: bool  # the paper's observation (1)
     earth_rate_noise_scale: float  # its sigma = scale * gyro ARW * sqrt(step)
-    in_motion_min_speed_mps: float  # heading from the GNSS course once faster than this
-    in_motion_heading_sd_rad: float  # heading sigma of an in-motion (course) initialisation [rad]
+    in_motion_min_speed_mps: float | None  # also faster than this [m/s]; None: the course sigma alone decides
+    in_motion_course_sd_max_rad: float  # heading from the first GNSS course known to this sigma [rad]
+    in_motion_heading_sd_rad: float  # land vehicle: heading minus course (sideslip, mounting yaw) sigma [rad]
+    in_motion_heading_sd_free_rad: float  # other or unknown vehicles: heading minus course sigma [rad]
     in_motion_level_sd_rad: float  # tilt sigma after levelling on a short standstill [rad]
-    no_standstill_level_sd_rad: float  # tilt sigma without a standstill (assumed level) [rad]
-    standstill_gyro_bias: bool  # in-motion: gyro bias from the standstill mean rate (MEMS)
+    no_standstill_level_window_s: float  # without a standstill: level on the mean specific force over this [s]
+    no_standstill_level_sd_rad: float  # ... its tilt sigma where GNSS cannot tell the acceleration [rad]
+    standstill_gyro_bias: bool  # in-motion: gyro bias from the standstill mean rate (MEMS, inconsistent prior)
+    standstill_accel_bias: bool  # in-motion: vertical accelerometer error from |f| - g (inconsistent prior)
     coarse_att_sd_floor_rad: float  # lower bound of the coarse-alignment attitude sigma [rad]
 
     @classmethod
@@ -80,11 +84,15 @@ class AlignmentSettings:
                    alignment_point_sd_m=float(a["alignment_point_sd_m"]),
                    earth_rate_observation=bool(a["earth_rate_observation"]),
                    earth_rate_noise_scale=float(a["earth_rate_noise_scale"]),
-                   in_motion_min_speed_mps=float(a["in_motion_min_speed_mps"]),
+                   in_motion_min_speed_mps=opt(a["in_motion_min_speed_mps"]),
+                   in_motion_course_sd_max_rad=a["in_motion_course_sd_max_deg"] * DEG_TO_RAD,
                    in_motion_heading_sd_rad=a["in_motion_heading_sd_deg"] * DEG_TO_RAD,
+                   in_motion_heading_sd_free_rad=a["in_motion_heading_sd_free_deg"] * DEG_TO_RAD,
                    in_motion_level_sd_rad=a["in_motion_level_sd_deg"] * DEG_TO_RAD,
+                   no_standstill_level_window_s=float(a["no_standstill_level_window_s"]),
                    no_standstill_level_sd_rad=a["no_standstill_level_sd_deg"] * DEG_TO_RAD,
                    standstill_gyro_bias=bool(a["standstill_gyro_bias"]),
+                   standstill_accel_bias=bool(a["standstill_accel_bias"]),
                    coarse_att_sd_floor_rad=a["coarse_att_sd_floor_deg"] * DEG_TO_RAD)
 
 
@@ -197,6 +205,12 @@ class RobustSettings:
     vel_sd_max_mps: float
     att_sd_max_rad: float  # [rad]
     sd_min_fraction: float  # lower bound of each sigma as a fraction of its initial value
+    reinit_after_rejections: int  # GNSS epochs of one kind in a row beyond the reject gate ...
+    reinit_nis_factor: float  # ... one-sided or with a median NIS this many gates: re-initialise from GNSS
+    reinit_att_sd_rad: float  # tilt sigma after a re-initialisation, at least [rad]
+    reinit_heading_sd_rad: float  # heading sigma after one without a usable course, at least [rad]
+    reinit_sensor_sd_factor: float  # sensor sigmas widened by this power of the re-initialisation count
+    nonfinite_reset: bool  # a non-finite state: reset from GNSS (else stop with an error)
 
     @classmethod
     def from_section(cls, r: Mapping[str, Any]) -> "RobustSettings":
@@ -205,7 +219,13 @@ class RobustSettings:
                    max_consecutive_rejections=int(r["max_consecutive_rejections"]),
                    monitor_window=int(r["monitor_window"]), monitor_threshold=float(r["monitor_threshold"]),
                    pos_sd_max_m=float(r["pos_sd_max_m"]), vel_sd_max_mps=float(r["vel_sd_max_mps"]),
-                   att_sd_max_rad=r["att_sd_max_deg"] * DEG_TO_RAD, sd_min_fraction=float(r["sd_min_fraction"]))
+                   att_sd_max_rad=r["att_sd_max_deg"] * DEG_TO_RAD, sd_min_fraction=float(r["sd_min_fraction"]),
+                   reinit_after_rejections=int(r["reinit_after_rejections"]),
+                   reinit_nis_factor=float(r["reinit_nis_factor"]),
+                   reinit_att_sd_rad=r["reinit_att_sd_deg"] * DEG_TO_RAD,
+                   reinit_heading_sd_rad=r["reinit_heading_sd_deg"] * DEG_TO_RAD,
+                   reinit_sensor_sd_factor=float(r["reinit_sensor_sd_factor"]),
+                   nonfinite_reset=bool(r["nonfinite_reset"]))
 
 
 @dataclass(frozen=True)

@@ -18,14 +18,26 @@ Fine alignment (100-600 s)
     local-level frame this is ``z = sum_k R_nb dtheta_k - omega_ie_n T = [omega_ie_n T x] phi + R_nb
     T bg + noise`` (:func:`earth_rate_observation`); its east component carries the heading error.
 
-In-motion alignment (drives that stand still only briefly)
-    Tilt from a short standstill (>= ``min_levelling_s``) or, without one, assumed level with a
-    large sigma; the strapdown then runs with a provisional heading, and once the GNSS speed exceeds
-    ``in_motion_min_speed_mps`` the heading is *re-initialised* from the GNSS course over ground
-    (the vehicle's forward axis through the mounting ``R_vb``, no sideslip), position and velocity
-    from GNSS, and the filter starts with the heading sigma of that measurement.  This is the
-    "re-initialisation once heading is observable" strategy: the phi-model filter only ever sees
-    a small heading error.
+In-motion alignment (drives that stand still only briefly, or not at all)
+    Tilt from a short standstill (>= ``min_levelling_s``) or, without one, from the mean specific force
+    over the first seconds, whose sigma is the mean horizontal acceleration over that window (from the
+    GNSS velocities) over g (:func:`level_sd_in_motion`); the strapdown then runs with a provisional
+    heading, and at the first GNSS epoch whose course over ground is known to
+    ``in_motion_course_sd_max_deg`` (course sigma = velocity sigma / speed: the minimum speed follows
+    from the receiver's velocity sigma, :func:`course_sd`) the heading is *re-initialised* from the
+    course (the vehicle's forward axis through the mounting ``R_vb``), position and velocity from GNSS,
+    and the filter starts with the heading sigma of that measurement: the course sigma plus the
+    sideslip and residual mounting of a land vehicle, or a wide sigma where the heading need not follow
+    the course (a pedestrian's handheld unit, an unknown vehicle), which the GNSS velocity updates then
+    narrow.  This is the "re-initialisation once heading is observable" strategy: the phi-model filter
+    only ever sees a heading error inside its sigma.
+
+The sensor prior at a standstill (:func:`standstill_gyro_bias`, :func:`standstill_accel_bias`)
+    At rest the mean rate is the Earth rate plus the gyro bias, and ``|f|`` is g plus the
+    accelerometer error along the vertical.  A mean rate further from the Earth rate (its vertical
+    component known after levelling, the horizontal one bounded by ``Omega cos L``) than the prior
+    allows, or a ``|f| - g`` beyond it, says the prior is wrong for this unit (a MEMS unit run with FOG
+    defaults): the bias is taken from the standstill and its sigma widened to what the data show.
 
 References
 ----------
@@ -184,6 +196,70 @@ def standstill_end(dtheta: np.ndarray, dv: np.ndarray, dt: np.ndarray, window_s:
     if len(first) == 0:
         return n_blocks * n_win
     return int(first[0] * n_win) if first[0] > 0 else 0
+
+
+def standstill_gyro_bias(omega_b: np.ndarray, f_b: np.ndarray, T: float, lat: float, bg_sd: float, arw: float,
+                         k_sigma: float = 5.0) -> tuple[bool, np.ndarray, float, float]:
+    """The gyro bias from a standstill's mean rate and whether the prior is consistent with it.
+
+    The mean rate ``omega_b`` [rad/s] (3,) over ``T`` [s] at rest is ``R_bn omega_ie_n + b_g``; the up
+    axis ``u_b = f_b / |f_b|`` carries the Earth rate's vertical component ``Omega sin L`` (known), the
+    rest its horizontal one (magnitude ``Omega cos L``, direction unknown without a heading).  With
+    ``r = omega_b - Omega sin L u_b``, the prior ``bg_sd`` [rad/s] (per axis) is inconsistent when
+    ``|r . u_b|`` or ``|r_h| - Omega cos L`` exceeds ``k_sigma`` times ``hypot(bg_sd, arw / sqrt(T))``.
+
+    Returns
+    -------
+    consistent : bool
+    b_g : (3,) ndarray  the bias estimate ``r`` [rad/s]
+    sd : float  its sigma per axis, ``hypot(Omega cos L, arw / sqrt(T))`` [rad/s]
+    excess : float  the larger excess over the Earth rate [rad/s] (the evidence; 0 when within it)
+    """
+    f_b = np.asarray(f_b, float)
+    u_b = f_b / np.linalg.norm(f_b)
+    r = np.asarray(omega_b, float) - OMEGA_IE * np.sin(lat) * u_b
+    r_v = float(r @ u_b)
+    r_h = float(np.linalg.norm(r - r_v * u_b))
+    omega_h = OMEGA_IE * np.cos(lat)
+    noise = arw / np.sqrt(max(T, 1e-9))
+    excess = max(abs(r_v), r_h - omega_h, 0.0)
+    consistent = excess <= k_sigma * float(np.hypot(bg_sd, noise))
+    return bool(consistent), r, float(np.hypot(omega_h, noise)), float(excess)
+
+
+def standstill_accel_bias(f_b: np.ndarray, T: float, lat: float, h: float, ba_sd: float, vrw: float,
+                          k_sigma: float = 5.0) -> tuple[bool, np.ndarray, float]:
+    """The accelerometer error along the vertical from a standstill's mean specific force.
+
+    At rest ``|f_b| = g`` (normal gravity at ``lat, h``) plus the error along the up axis; the prior
+    ``ba_sd`` [m/s^2] is inconsistent when ``| |f_b| - g |`` exceeds ``k_sigma`` times
+    ``hypot(ba_sd, vrw / sqrt(T))``.  Returns ``(consistent, b_a, excess)``: the bias-equivalent
+    ``b_a = (|f_b| - g) f_b / |f_b|`` (3,) [m/s^2] (a scale-factor error of the vertical axis looks the
+    same at rest) and ``excess = | |f_b| - g |``.
+    """
+    f_b = np.asarray(f_b, float)
+    norm = float(np.linalg.norm(f_b))
+    g = float(np.hypot(*gravity_normal(lat, h)))
+    excess = norm - g
+    consistent = abs(excess) <= k_sigma * float(np.hypot(ba_sd, vrw / np.sqrt(max(T, 1e-9))))
+    return bool(consistent), excess * f_b / norm, float(abs(excess))
+
+
+def level_sd_in_motion(accel_h_mps2: float, sd_accel_mps2: float, g: float, floor_rad: float) -> float:
+    """Tilt sigma [rad] of levelling on the mean specific force while moving: the mean horizontal
+    acceleration over the window ``accel_h_mps2`` [m/s^2] (it tilts the mean specific force by
+    ``atan(a / g)``), its uncertainty ``sd_accel_mps2`` and the sigma of levelling at rest
+    ``floor_rad``: ``hypot(floor, atan((a + sd) / g))``."""
+    return float(np.hypot(floor_rad, np.arctan((abs(accel_h_mps2) + sd_accel_mps2) / g)))
+
+
+def course_sd(sd_vel_h: np.ndarray, speed: np.ndarray) -> np.ndarray:
+    """Sigma [rad] of the course over ground from a horizontal velocity of sigma ``sd_vel_h`` [m/s] per
+    axis at ``speed`` [m/s] (first order, ``sd / v``; inf at rest)."""
+    sd_vel_h, speed = np.asarray(sd_vel_h, float), np.asarray(speed, float)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        out = np.where(speed > 0.0, sd_vel_h / speed, np.inf)
+    return np.where(np.isfinite(out), out, np.inf)
 
 
 def heading_from_course(vel_n: np.ndarray, roll: float, pitch: float, R_vb: np.ndarray) -> float:

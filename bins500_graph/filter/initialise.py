@@ -10,8 +10,11 @@ Cyclogram (the BINS-500 paper, section 2; the mathematics in :mod:`bins500_graph
     known-position (2) and Earth-rate (1) observations every ``fine_update_interval_s``; it estimates
     the attitude errors and residual drifts;
 ``in_motion_alignment``
-    drives without a long standstill: levelling on a short standstill, heading re-initialised from
-    the GNSS course over ground once the speed exceeds ``in_motion_min_speed_mps``.  A model whose
+    drives without a long standstill: levelling on a short standstill (where the sensor prior is
+    also checked against it) or on the mean specific force while moving, heading initialised from
+    the first GNSS course over ground known to ``in_motion_course_sd_max_rad`` (the minimum speed
+    follows from the velocity sigma), with the course sigma plus the vehicle's heading-minus-course
+    sigma (land: sideslip and mounting; pedestrian or unknown: wide).  A model whose
     ``in_motion_alignment_by`` names another model takes that model's alignment over
     (:meth:`~bins500_graph.filter.model_base.ModelBase.take_over`);
 heading re-initialisation (capability ``reinit_heading_from_course``)
@@ -39,7 +42,7 @@ import numpy as np
 from bins500_graph.base import earth
 from bins500_graph.base.errors import Bins500Error
 from bins500_graph.base.transform import R_to_quat, R_to_rpy, quat_to_R, rpy_to_quat, wrap_angle
-from bins500_graph.base.units import DPH_TO_RPS
+from bins500_graph.base.units import DPH_TO_RPS, MG_TO_MPS2
 from bins500_graph.filter import alignment as al
 from bins500_graph.filter.ekf import ConsistencyMonitor, RobustUpdater
 from bins500_graph.filter.inputs import RunContext, alignment_point
@@ -50,6 +53,9 @@ from bins500_graph.filter.update import update
 from bins500_graph.strapdown.ned import NAV_LAT, NAV_Q
 
 log = logging.getLogger(__name__)
+
+#: a standstill's mean rate or |f| - g this many sigmas beyond the sensor prior says the prior is wrong
+PRIOR_CHECK_SIGMA = 5.0
 
 
 def initial_P(nav_sd: np.ndarray, sensor_sd: np.ndarray) -> np.ndarray:
@@ -194,8 +200,152 @@ def static_alignment(model: ErrorModel, ctx: RunContext, coarse_s: float, fine_s
 # --------------------------------------------------------------------------------------------------
 # in motion
 
+def imu_position_at_fix(ctx: RunContext, gi: int, R_nb: np.ndarray) -> np.ndarray:
+    """``[lat, lon, h]`` (3,) of the IMU at GNSS epoch ``gi``: the antenna fix minus the lever arm
+    ``R_nb lever_b`` (attitude ``R_nb`` (3, 3))."""
+    g = ctx.gnss
+    lever_n = R_nb @ ctx.lever_b
+    r_m, r_n = earth.radii(g.lat[gi])
+    return np.array([g.lat[gi] - lever_n[0] / (r_m + g.h[gi]),
+                     g.lon[gi] - lever_n[1] / ((r_n + g.h[gi]) * np.cos(g.lat[gi])), g.h[gi] + lever_n[2]])
+
+
+def vehicle_of(ctx: RunContext) -> str:
+    """What carries the IMU (the recording's ``installation.vehicle``: ``land``, ``pedestrian``, ...)."""
+    return ctx.rec.meta.installation.vehicle
+
+
+def course_epochs(ctx: RunContext, t_after: float) -> np.ndarray:
+    """Indices of the usable GNSS epochs after ``t_after`` [s] whose course over ground is known to
+    ``alignment.in_motion_course_sd_max_rad`` (:func:`~bins500_graph.filter.alignment.course_sd` of the
+    velocity sigma and the speed), faster than ``standstill_speed_mps`` (and than
+    ``in_motion_min_speed_mps`` where that is set)."""
+    a, g = ctx.settings.alignment, ctx.gnss
+    speed = g.ground_speed_mps
+    ok = g.usable & (g.t_s > t_after) & (speed > a.standstill_speed_mps)
+    ok &= al.course_sd(g.sd_course_h, speed) <= a.in_motion_course_sd_max_rad
+    if a.in_motion_min_speed_mps is not None:
+        ok &= speed > a.in_motion_min_speed_mps
+    return np.flatnonzero(ok)
+
+
+def no_course_error(ctx: RunContext, t_after: float) -> Bins500Error:
+    """The one-line error of a drive whose GNSS course never gets good enough for the heading."""
+    a, g = ctx.settings.alignment, ctx.gnss
+    sel = np.flatnonzero(g.usable & (g.t_s > t_after))
+    limit = np.degrees(a.in_motion_course_sd_max_rad)
+    if len(sel) == 0:
+        return Bins500Error(f"in-motion alignment: no usable GNSS fix after t = {t_after:.1f} s")
+    speed = g.ground_speed_mps[sel]
+    i = int(sel[np.argmax(speed)])
+    sd_h = float(g.sd_course_h[i])
+    need = sd_h / a.in_motion_course_sd_max_rad
+    if a.in_motion_min_speed_mps is not None:
+        need = max(need, a.in_motion_min_speed_mps)
+    return Bins500Error(f"in-motion alignment: the GNSS course is never known to {limit:g} deg "
+                        f"(alignment.in_motion_course_sd_max_deg): the speed reaches {float(speed.max()):.2f} m/s, "
+                        f"a velocity sigma of {sd_h:.3f} m/s needs {need:.2f} m/s; and the recording has no "
+                        f"standstill of {a.min_static_fine_s:g} s for a static alignment")
+
+
+def course_heading_sd(ctx: RunContext, gi: int) -> tuple[float, float, str]:
+    """``(heading sigma, course sigma [rad], why)`` of a heading from the course at GNSS epoch ``gi``: the
+    course sigma plus ``in_motion_heading_sd_rad`` for a land vehicle (sideslip, residual mounting yaw),
+    else ``in_motion_heading_sd_free_rad`` (a pedestrian's unit, a crabbing aircraft or vessel, or an
+    unknown vehicle: the heading need not follow the course)."""
+    a, g = ctx.settings.alignment, ctx.gnss
+    sd_c = float(al.course_sd(g.sd_course_h[gi], g.ground_speed_mps[gi]))
+    vehicle = vehicle_of(ctx)
+    if vehicle == "land":
+        return float(np.hypot(sd_c, a.in_motion_heading_sd_rad)), sd_c, "land vehicle: heading follows the course"
+    return (float(np.hypot(sd_c, a.in_motion_heading_sd_free_rad)), sd_c,
+            f"vehicle {vehicle}: the heading need not follow the course (wide sigma, refined by the GNSS updates)")
+
+
+def standstill_prior_check(model: ErrorModel, ctx: RunContext, i_s: int, lat: float, h: float,
+                           sensor_sd: np.ndarray) -> tuple[np.ndarray, list[str]]:
+    """Gyro bias and vertical accelerometer error from the standstill ``[0, i_s)`` where the prior calls
+    for it (:func:`~bins500_graph.filter.alignment.standstill_gyro_bias`, ``standstill_accel_bias``):
+    sets ``model.comp``; returns the sensor sigmas (n_ned,) and notes for ``info``.  A prior the data
+    contradict is flagged ``filter/prior_inconsistent`` (note)."""
+    a, st, t, dt = ctx.settings.alignment, ctx.settings, model.t, model.dt
+    lay = model.ned_layout
+    T = float(np.sum(dt[:i_s]))
+    omega_b = np.sum(model.dth[:i_s], axis=0) / T
+    f_b = np.sum(model.dv[:i_s], axis=0) / T
+    sensor_sd = sensor_sd.copy()
+    notes: list[str] = []
+    t0, t1 = ctx.t_start, float(t[i_s - 1])
+    bg, ba = lay["bg"], lay["ba"]
+    if a.standstill_gyro_bias:
+        bg_prior = sensor_sd[bg]
+        prior_rms = float(np.sqrt(np.mean(bg_prior ** 2)))
+        ok, b_g, sd_bg, excess = al.standstill_gyro_bias(omega_b, f_b, T, lat, prior_rms, st.drift.gyro_arw_rad_rts,
+                                                         PRIOR_CHECK_SIGMA)
+        mems = np.min(bg_prior) > 10.0 * earth.OMEGA_IE
+        if mems or not ok:
+            model.comp.b_g = b_g
+            sensor_sd[bg] = np.minimum(bg_prior, sd_bg) if ok else np.maximum(bg_prior, sd_bg)
+            notes.append("gyro bias from the standstill mean rate")
+            if not ok:
+                detail = (f"standstill mean rate {np.degrees(np.linalg.norm(omega_b)) * 3600:.1f} deg/h: the gyro "
+                          f"bias is at least {np.degrees(excess) * 3600:.1f} deg/h against a prior sigma of "
+                          f"{np.degrees(prior_rms) * 3600:.3g} deg/h; bias taken from the standstill, sigma "
+                          f"{np.degrees(sd_bg) * 3600:.1f} deg/h")
+                ctx.recorder.flag(t0, t1, "filter", "prior_inconsistent", "note", detail)
+                notes.append("gyro prior inconsistent: " + detail)
+    if a.standstill_accel_bias:
+        ba_prior = sensor_sd[ba]
+        prior_rms = float(np.sqrt(np.mean(ba_prior ** 2)))
+        ok, b_a, excess = al.standstill_accel_bias(f_b, T, lat, h, prior_rms, st.drift.accel_vrw_mps_rts,
+                                                   PRIOR_CHECK_SIGMA)
+        if not ok:
+            model.comp.b_a = b_a
+            sensor_sd[ba] = np.maximum(ba_prior, excess)
+            detail = (f"standstill |f| - g = {excess / MG_TO_MPS2:+.2f} mg (magnitude) against an accelerometer "
+                      f"prior sigma of {prior_rms / MG_TO_MPS2:.3g} mg; the vertical error taken from the "
+                      f"standstill, bias sigma widened to {excess / MG_TO_MPS2:.2f} mg")
+            ctx.recorder.flag(t0, t1, "filter", "prior_inconsistent", "note", detail)
+            notes.append("accelerometer prior inconsistent: " + detail)
+    return sensor_sd, notes
+
+
+def level_without_standstill(model: ErrorModel, ctx: RunContext) -> tuple[float, float, float, str]:
+    """Roll, pitch and tilt sigma [rad] from the mean specific force over the first
+    ``no_standstill_level_window_s``, its sigma from the mean horizontal GNSS acceleration over that
+    window (:func:`~bins500_graph.filter.alignment.level_sd_in_motion`); returns also a description."""
+    a, g, t, dt = ctx.settings.alignment, ctx.gnss, model.t, model.dt
+    t0 = ctx.t_start
+    i_w = max(int(np.searchsorted(t, t0 + a.no_standstill_level_window_s, side="right")), 2)
+    T = float(np.sum(dt[:i_w]))
+    f_b = np.sum(model.dv[:i_w], axis=0) / T
+    roll, pitch = al.level(f_b)
+    g_mag = float(np.linalg.norm(f_b))
+    use = np.flatnonzero(g.usable)
+    j0 = use[np.searchsorted(g.t_s[use], t0 - 1e-6)] if len(use) and g.t_s[use][-1] >= t0 - 1e-6 else None
+    j1 = None
+    if j0 is not None:
+        later = use[g.t_s[use] >= max(float(t[i_w - 1]), g.t_s[j0] + 1e-3)]
+        j1 = int(later[0]) if len(later) else None
+    if j0 is None or j1 is None or g.t_s[j1] - g.t_s[j0] > 4.0 * a.no_standstill_level_window_s + 2.0:
+        return roll, pitch, a.no_standstill_level_sd_rad, (f"mean specific force over the first {T:.1f} s "
+                                                           "(no GNSS acceleration over it: configured sigma)")
+    span = float(g.t_s[j1] - g.t_s[j0])
+    dv_h = g.course_vel_n[j1, :2] - g.course_vel_n[j0, :2]
+    accel_h = float(np.linalg.norm(dv_h)) / span
+    sd_accel = float(np.hypot(g.sd_course_h[j0], g.sd_course_h[j1])) / span
+    sd = al.level_sd_in_motion(accel_h, sd_accel, g_mag, a.in_motion_level_sd_rad)
+    return roll, pitch, sd, (f"mean specific force over the first {T:.1f} s while moving (mean horizontal "
+                             f"acceleration {accel_h:.2f} m/s^2 from GNSS: tilt sigma {np.degrees(sd):.1f} deg)")
+
+
 def in_motion_alignment(model: ErrorModel, ctx: RunContext) -> float:
-    """Level on a short standstill, then re-initialise heading from GNSS course; returns the nav start."""
+    """Level (short standstill or, without one, the mean specific force while moving), then initialise
+    the heading from the first GNSS course known well enough; returns the navigation start.
+
+    The steps, the minimum speed (from the velocity sigma) and the heading sigma (course sigma plus
+    the vehicle's) are those of :mod:`bins500_graph.filter.alignment`; ``docs/reliability.md`` has the
+    measured behaviour (a 1.4 m/s walk, no standstill, a drive that never gets fast enough)."""
     t, dt, st, g = model.t, model.dt, ctx.settings, ctx.gnss
     a, t_start = st.alignment, ctx.t_start
     if len(g) == 0 or not np.any(g.usable):
@@ -210,54 +360,45 @@ def in_motion_alignment(model: ErrorModel, ctx: RunContext) -> float:
     # the IMU says when the vehicle starts to move (a slowly creeping car looks still to GNSS)
     i_s = min(i_s, al.standstill_end(model.dth, model.dv, dt))
     t_still_end = float(t[i_s - 1]) if i_s > 0 else t_start
-    sensor_sd = ctx.sensor_sd
+    first = int(np.flatnonzero(g.usable)[0])
+    sensor_sd, notes = ctx.sensor_sd, []
     if t_still_end - t_start >= a.min_levelling_s and i_s >= 2:
         T_still = float(np.sum(dt[:i_s]))
         roll, pitch = al.level(np.sum(model.dv[:i_s], axis=0) / T_still)
         level_sd = a.in_motion_level_sd_rad
         level_src = f"standstill {t_still_end - t_start:.1f} s"
-        # a gyro far worse than the Earth rate (MEMS): its bias is the standstill mean rate
-        bg = model.ned_layout["bg"]
-        bg_prior = sensor_sd[bg]
-        if a.standstill_gyro_bias and np.min(bg_prior) > 10.0 * earth.OMEGA_IE:
-            model.comp.b_g = np.sum(model.dth[:i_s], axis=0) / T_still
-            sd_bg = np.hypot(earth.OMEGA_IE, st.drift.gyro_arw_rad_rts / np.sqrt(T_still))
-            sensor_sd = sensor_sd.copy()
-            sensor_sd[bg] = np.minimum(bg_prior, sd_bg)
-            level_src += "; gyro bias from the standstill mean rate"
+        sensor_sd, notes = standstill_prior_check(model, ctx, i_s, float(g.lat[first]), float(g.h[first]), sensor_sd)
+        if notes:
+            level_src += "; " + notes[0]
     else:
-        roll, pitch, _ = R_to_rpy(ctx.R_vb.T)  # vehicle assumed level
-        level_sd = a.no_standstill_level_sd_rad
-        level_src = "assumed level (no standstill)"
+        roll, pitch, level_sd, level_src = level_without_standstill(model, ctx)
         i_s = 1
-    first = int(np.flatnonzero(g.usable)[0])
     nav = np.concatenate([g.position(first), [0.0, 0.0, 0.0], rpy_to_quat(roll, pitch, 0.0)])
     model.set_from_ned(nav, initial_P(np.concatenate([np.full(3, 10.0), np.full(3, 1.0), np.full(3, 0.1)]),
                                       sensor_sd))
     model.skip_to(i_s)
     ctx.modes.append((t_start, "in_motion_alignment"))
-    # provisional strapdown until a GNSS epoch with enough speed
-    fast = np.flatnonzero(g.usable & (speed > a.in_motion_min_speed_mps) & (g.t_s > t[i_s - 1]))
+    # provisional strapdown until the first GNSS epoch whose course is known well enough
+    fast = course_epochs(ctx, float(t[i_s - 1]))
     if len(fast) == 0:
-        raise Bins500Error(f"in-motion alignment: the GNSS speed never exceeds {a.in_motion_min_speed_mps} m/s")
+        raise no_course_error(ctx, float(t[i_s - 1]))
     gi = int(fast[0])
     model.run_to(int(np.searchsorted(t, g.t_s[gi], side="right")))
     roll_c, pitch_c, _ = R_to_rpy(quat_to_R(model.nav_ned()[NAV_Q]))
     heading = al.heading_from_course(g.course_vel_n[gi], roll_c, pitch_c, ctx.R_vb)
     R_new = quat_to_R(rpy_to_quat(roll_c, pitch_c, heading))
-    lever_n = R_new @ ctx.lever_b
-    r_m, r_n = earth.radii(g.lat[gi])
-    lat = g.lat[gi] - lever_n[0] / (r_m + g.h[gi])
-    lon = g.lon[gi] - lever_n[1] / ((r_n + g.h[gi]) * np.cos(g.lat[gi]))
-    nav = np.concatenate([[lat, lon, g.h[gi] + lever_n[2]], g.course_vel_n[gi], R_to_quat(R_new)])
+    nav = np.concatenate([imu_position_at_fix(ctx, gi, R_new), g.course_vel_n[gi], R_to_quat(R_new)])
     sd_pos = np.maximum(g.sd_pos_n[gi], 0.05)
-    vel_sd = np.full(3, 0.1)
-    heading_sd = np.hypot(a.in_motion_heading_sd_rad, 0.1 / max(speed[gi], 1e-3))
+    vel_sd = np.full(3, max(0.1, float(g.sd_course_h[gi])))
+    heading_sd, sd_c, why = course_heading_sd(ctx, gi)
     model.set_from_ned(nav, initial_P(np.concatenate([sd_pos, vel_sd, [level_sd, level_sd, heading_sd]]), sensor_sd))
     ctx.info["alignment"] = {"kind": "in_motion", "levelling": level_src, "t_heading_s": float(g.t_s[gi]),
                              "speed_mps": float(speed[gi]), "heading": float(heading),
-                             "sd_heading": float(heading_sd), "roll": float(roll_c), "pitch": float(pitch_c),
-                             "sd_level": float(level_sd)}
+                             "sd_heading": float(heading_sd), "sd_course": sd_c, "vehicle": vehicle_of(ctx),
+                             "heading_sigma": why,
+                             "min_speed_mps": float(g.sd_course_h[gi] / a.in_motion_course_sd_max_rad),
+                             "roll": float(roll_c), "pitch": float(pitch_c), "sd_level": float(level_sd),
+                             "sensor_prior": notes}
     return float(g.t_s[gi])
 
 
@@ -269,7 +410,8 @@ def reinit_heading_from_course(model: ErrorModel, ctx: RunContext, t_fine_end: f
     linearisation.  When its sigma exceeds ``alignment.in_motion_heading_sd_rad``:
 
     1. the state at the end of fine alignment is kept and the strapdown runs on, without updates, to
-       the first GNSS epoch faster than ``in_motion_min_speed_mps``; the heading from the course over
+       the first GNSS epoch whose course is known to ``in_motion_course_sd_max_rad`` (:func:`course_epochs`;
+       not when its heading sigma, :func:`course_heading_sd`, is no better); the heading from the course over
        ground there minus the provisional heading is the heading correction ``d_psi`` (the gyros
        measure the heading change over these seconds to far better than the course);
     2. the model returns to the end of fine alignment (the vehicle still standing at the alignment
@@ -281,7 +423,7 @@ def reinit_heading_from_course(model: ErrorModel, ctx: RunContext, t_fine_end: f
        deg/h at 89.5 deg: as large as the drift itself); the tilt errors and their correlations with
        the accelerometer biases belong to the body axes, so their NED form rotates with the heading
        (``phi <- Rz(d_psi) phi``); the heading is conditioned out of the covariance and re-enters with
-       the course sigma and its correlation with the drift, ``d b_g = -R_bn [e_down x] Omega_n d_psi``;
+       the course's heading sigma and its correlation with the drift, ``d b_g = -R_bn [e_down x] Omega_n d_psi``;
     4. the GNSS updates are processed from the end of fine alignment (a replay of the buffered seconds).
 
     Returns ``(t_nav_start, t_updates_from)``: navigation is declared at the course epoch (as in the
@@ -296,10 +438,13 @@ def reinit_heading_from_course(model: ErrorModel, ctx: RunContext, t_fine_end: f
     if sd_heading <= limit or len(g) == 0:
         return t_fine_end, t_fine_end
     speed = g.ground_speed_mps
-    fast = np.flatnonzero(g.usable & (speed > a.in_motion_min_speed_mps) & (g.t_s > t_fine_end))
+    fast = course_epochs(ctx, t_fine_end)
     if len(fast) == 0:
         return t_fine_end, t_fine_end
     gi = int(fast[0])
+    heading_sd, _, _ = course_heading_sd(ctx, gi)
+    if sd_heading <= heading_sd:  # the course would not do better than the static alignment
+        return t_fine_end, t_fine_end
     snap = model.snapshot()
     nav_fine = model.nav_ned()
     model.run_to(int(np.searchsorted(model.t, g.t_s[gi], side="right")))  # provisional: no updates
@@ -326,7 +471,6 @@ def reinit_heading_from_course(model: ErrorModel, ctx: RunContext, t_fine_end: f
     P = T @ P @ T.T
     col = P[:, hd].copy()
     P = P - np.outer(col, col) / P[hd, hd]
-    heading_sd = float(np.hypot(a.in_motion_heading_sd_rad, 0.1 / max(speed[gi], 1e-3)))
     # residual drift x_bg (true minus compensated) = R_bn [e_down x] Omega_n phi_d  (phi_d = -d heading)
     J = C_new.T @ np.cross([0.0, 0.0, 1.0], omega_n)
     ibg = model.ned_layout["bg"]

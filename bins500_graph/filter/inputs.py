@@ -95,14 +95,6 @@ class GnssInput:
         """Horizontal speed (k,) [m/s] of ``course_vel_n``."""
         return np.hypot(self.course_vel_n[:, 0], self.course_vel_n[:, 1])
 
-    @property
-    def sd_course_rad(self) -> np.ndarray:
-        """Sigma (k,) [rad] of the course over ground, ``sd_course_h / speed`` (inf at standstill)."""
-        speed = self.ground_speed_mps
-        with np.errstate(divide="ignore", invalid="ignore"):
-            sd = np.where(speed > 0.0, self.sd_course_h / speed, np.inf)
-        return np.where(np.isfinite(sd), sd, np.inf)
-
     def position(self, i: int) -> np.ndarray:
         """``[lat, lon, h]`` (3,) of fix ``i``."""
         return np.array([self.lat[i], self.lon[i], self.h[i]])

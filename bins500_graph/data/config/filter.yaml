@@ -17,12 +17,27 @@ alignment:
   alignment_point_sd_m: 0.05         # known-position observation sigma [m]
   earth_rate_observation: true       # the paper's observation (1)
   earth_rate_noise_scale: 1.0        # its sigma = scale * gyro ARW * sqrt(step)
-  in_motion_min_speed_mps: 5.0       # heading from GNSS velocity once faster than this [m/s]
-  in_motion_heading_sd_deg: 2.0      # heading sigma at in-motion initialisation (sideslip, noise)
+  in_motion_min_speed_mps: null      # also faster than this [m/s]; null: the course sigma alone decides
+  in_motion_course_sd_max_deg: 3.0   # heading from the first GNSS epoch whose course over ground is known
+                                     # to this: course sigma = velocity sigma / speed, so the minimum
+                                     # speed follows from the receiver (0.05 m/s: 0.95 m/s; RTK default
+                                     # 0.1 m/s: 1.9 m/s; positions only, 2 cm at 1 Hz: 0.3 m/s)
+  in_motion_heading_sd_deg: 2.0      # land vehicle: heading minus course sigma (sideslip, residual
+                                     # mounting yaw), added to the course sigma
+  in_motion_heading_sd_free_deg: 30.0   # pedestrian, air, marine or unknown vehicle: the heading need not
+                                     # follow the course (a handheld unit, crab angle); the GNSS velocity
+                                     # updates narrow it over the next tens of seconds
   in_motion_level_sd_deg: 0.5        # tilt sigma after levelling on a short standstill
-  no_standstill_level_sd_deg: 3.0
-  standstill_gyro_bias: true         # in-motion: gyro bias = standstill mean rate when the prior sigma
-                                     # exceeds 10 x Earth rate (MEMS), sigma = Earth rate    # tilt sigma when there is no standstill at all (assumed level)
+  no_standstill_level_window_s: 2.0  # no standstill: level on the mean specific force over this [s];
+                                     # sigma from the mean GNSS acceleration over it (atan(a / g))
+  no_standstill_level_sd_deg: 3.0    # ... the tilt sigma where GNSS cannot tell that acceleration
+  standstill_gyro_bias: true         # in-motion: gyro bias = standstill mean rate (vertical Earth rate
+                                     # removed, sigma Earth rate cos(lat)) when the prior sigma exceeds
+                                     # 10 x Earth rate (MEMS) or the mean rate is 5 sigma beyond what the
+                                     # prior and the Earth rate allow (flagged filter/prior_inconsistent)
+  standstill_accel_bias: true        # in-motion: accelerometer error along the vertical = |f| - g at the
+                                     # standstill when it is 5 sigma beyond the prior (flagged; the
+                                     # accelerometer bias sigma widened to it)
   coarse_att_sd_floor_deg: 0.01      # lower bound of the coarse-alignment attitude sigma
 noise:
   gyro_arw_deg_rth: 0.004            # angle random walk [deg/sqrt(h)] (BINS-500 class FOG)
@@ -72,6 +87,16 @@ robust:
   vel_sd_max_mps: 1000.0
   att_sd_max_deg: 30.0
   sd_min_fraction: 1.0e-6            # lower bound of each sigma as a fraction of its initial value
+  # divergence protection (bins500_graph/filter/recovery.py, docs/reliability.md): a filter locked out
+  # of its aiding by its own optimistic covariance is re-initialised from GNSS
+  reinit_after_rejections: 8         # GNSS epochs of one kind in a row beyond the reject gate, and ...
+  reinit_nis_factor: 10.0            # ... their innovations of one sign in an axis, or their median NIS
+                                     # above this many times the gate: re-initialise (flagged filter/reinit)
+  reinit_att_sd_deg: 2.0             # tilt sigma after a re-initialisation, at least
+  reinit_heading_sd_deg: 10.0        # heading sigma after one where the course is not good enough, at least
+  reinit_sensor_sd_factor: 10.0      # sensor sigmas widened to max(current, prior) x this ** (k-th one)
+  nonfinite_reset: true              # a non-finite state resets from the next GNSS fix (flagged
+                                     # filter/nonfinite_reset); false: stop with a one-line error
 _schema:
   model: {choices: [phi, bins500-17]}
   state_set: {choices: [nav15, scale21, scale_misalign27, misalign27, scale_zmisalign29, full33]}
@@ -79,7 +104,12 @@ _schema:
   covariance_rate_hz: {min: 0.0}
   alignment.coarse_s: {type: float, nullable: true, min: 0.0}
   alignment.fine_s: {type: float, nullable: true, min: 0.0}
+  alignment.in_motion_min_speed_mps: {type: float, nullable: true, min: 0.0}
+  alignment.in_motion_course_sd_max_deg: {min: 0.0}
+  alignment.no_standstill_level_window_s: {min: 0.0}
   gnss.min_fix: {min: 0, max: 4}
   gnss.vel_sd_default_mps: {type: float, nullable: true, min: 0.0}
   robust.gate_inflate_prob: {min: 0.0, max: 1.0}
   robust.gate_reject_prob: {min: 0.0, max: 1.0}
+  robust.reinit_after_rejections: {min: 1}
+  robust.reinit_sensor_sd_factor: {min: 1.0}
