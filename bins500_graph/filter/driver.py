@@ -43,6 +43,7 @@ from bins500_graph.filter.initialise import initialise
 from bins500_graph.filter.inputs import RunContext, gnss_inputs, imu_arrays, imu_for_run
 from bins500_graph.filter.phi.model import PhiModel
 from bins500_graph.filter.protocol import ErrorModel, GnssPosition, GnssVelocity
+from bins500_graph.filter.recovery import Protection, check_finite
 from bins500_graph.filter.result import ForwardResult
 from bins500_graph.filter.sensors import sensor_prior_sd
 from bins500_graph.filter.update import Recorder, update
@@ -100,6 +101,7 @@ def run(rec: Recording, config: Mapping[str, Any] | None, calibration: Calibrati
     mode_df = navigation_modes(ctx.modes, t_nav_start, used_times, float(t[-1]), st.gnss.max_gap_s)
     clock_filter = time.perf_counter()
     result = assemble(model, rec, imu, mode_df, ctx.recorder, epochs, info, t_nav_start, monitor, clock.rows)
+    check_finite(result.trajectory, t_nav_start)
     if model.layout.labels != model.ned_layout.labels:
         result.info["state_labels_phi_equivalent"] = list(model.ned_layout.labels)
     result.info["timing_s"] = {"prefilter": clock_pre - clock0, "filter": clock_filter - clock_pre,
@@ -119,6 +121,7 @@ def navigate(model: ErrorModel, ctx: RunContext, updater: RobustUpdater, monitor
     use_robust = st.robust.enabled
     clock = ClockSensitivity(model.n, t_nav_start)
     gaps = GapCrossing(ctx.imu.gaps(), model.k, ctx.info)
+    protection = Protection(model, ctx, updater, clock)  # non-finite state, lock-out of the aiding
     for gi in nav_idx:
         tg = g.t_s[gi]
         i1 = int(np.searchsorted(t, tg, side="right"))
@@ -128,6 +131,8 @@ def navigate(model: ErrorModel, ctx: RunContext, updater: RobustUpdater, monitor
         model.run_to(i1)
         if model.k >= len(t) and tg > t[-1]:
             break
+        if protection.after_propagation(gi):
+            continue
         clock.propagate(model.F, float(tg))  # F: the continuous-time F of the last covariance chunk
         used = False
         if g.usable[gi]:
@@ -139,6 +144,7 @@ def navigate(model: ErrorModel, ctx: RunContext, updater: RobustUpdater, monitor
                 sd_vel = g.sd_vel_n[gi] * gs.vel_sd_scale  # finite: missing sigmas took the defaults (inputs)
                 fix = GnssVelocity(g.vel_n[gi], np.maximum(sd_vel, gs.vel_sd_floor_mps), g.acc_n[gi], ctx.lever_b)
                 used |= update(model, updater, monitor, ctx.recorder, tg, fix, use_robust, clock)
+        protection.after_updates(gi)
         if used:
             used_times.append(tg)
         epochs.record(t[model.k - 1], model, used)

@@ -65,6 +65,10 @@ class RobustUpdater:
         self._gates: dict[int, tuple[float, float]] = {}
         self._rejections: dict[str, int] = {}
 
+    def reset(self) -> None:
+        """Forget the runs of rejections (after a re-initialisation of the filter)."""
+        self._rejections.clear()
+
     def gates(self, dof: int) -> tuple[float, float]:
         """Chi-square thresholds (inflate, reject) for ``dof`` degrees of freedom."""
         if dof not in self._gates:
