@@ -80,3 +80,89 @@ def test_forward_filter_without_gnss_sigmas_is_finite_and_flagged(drive_factory)
 
     err = navigation_errors(res.trajectory, rec.truth)
     assert err.loc[err.index > res.t_nav_start_s + 30.0, "pos_h"].max() < 3.0
+
+
+# ------------------------------------------------------------------------------------------------
+# smoother: a system that is not positive definite
+
+
+def _singular_chain(rng, N=6, bad=3):
+    """A chain information matrix whose keyframes ``bad`` and 1 each have a state no factor touches (a zero
+    row and column: an unconstrained state)."""
+    from bins500_graph.smoother.covariance import BLOCK
+
+    n = BLOCK * N
+    rows = []
+    for k in range(N):
+        A = np.zeros((40, n))
+        A[:, BLOCK * k:BLOCK * (k + 1)] = rng.standard_normal((40, BLOCK))
+        if k + 1 < N:
+            A[:, BLOCK * (k + 1):BLOCK * (k + 2)] = rng.standard_normal((40, BLOCK))
+        rows.append(A)
+    J = np.vstack(rows)
+    J[:, BLOCK * bad + 4] = 0.0
+    J[:, BLOCK * 1 + 2] = 0.0
+    return J
+
+
+def test_chain_system_not_positive_definite_is_regularised_and_listed():
+    import scipy.sparse as sp
+
+    from bins500_graph.base.errors import Bins500Error
+    from bins500_graph.smoother.covariance import BLOCK, REG_MAX, ChainArrowSystem
+
+    J = _singular_chain(np.random.default_rng(7))
+    N = 6
+    system = ChainArrowSystem(None, N, 0, jacobian=sp.csr_matrix(J))
+    with pytest.raises(Bins500Error, match="not positive definite at keyframe"):
+        system.factor(0.0)
+    marg = ChainArrowSystem(None, N, 0, jacobian=sp.csr_matrix(J)).marginals(regularise=True)
+    assert set(marg.regularised) == {1, 3}
+    assert all(0.0 < v <= REG_MAX for v in marg.regularised.values())
+    assert np.all(np.isfinite(marg.keyframe))
+    # independent: the dense inverse of the scaled system with the listed priors added
+    H = J.T @ J
+    diag = np.diag(H).copy()
+    diag[diag <= 0] = 1.0
+    d = 1.0 / np.sqrt(diag)
+    Hs = d[:, None] * H * d[None, :]
+    for k, delta in marg.regularised.items():
+        Hs[BLOCK * k:BLOCK * (k + 1), BLOCK * k:BLOCK * (k + 1)] += delta * np.eye(BLOCK)
+    Hinv = d[:, None] * np.linalg.inv(Hs) * d[None, :]
+    for k in range(N):
+        blk = Hinv[BLOCK * k:BLOCK * (k + 1), BLOCK * k:BLOCK * (k + 1)]
+        np.testing.assert_allclose(marg.keyframe[k], blk, rtol=1e-5, atol=1e-8 * np.abs(blk).max())
+    # a positive definite system takes no prior
+    J_ok = J.copy()
+    for col in (BLOCK * 3 + 4, BLOCK * 1 + 2):
+        k = col // BLOCK  # rows of the factor between keyframes k and k + 1
+        J_ok[40 * k:40 * (k + 1), col] = np.random.default_rng(col).standard_normal(40)
+    assert ChainArrowSystem(None, N, 0, jacobian=sp.csr_matrix(J_ok)).marginals(regularise=True).regularised == {}
+
+
+def test_smoother_on_a_singular_system_is_finite_and_flagged(drive_factory):
+    """No GNSS, no standstill factors and gauge priors of 1e12 m: the position's only information is a
+    prior 24 orders of magnitude below the IMU chain's, and the recursion's pivot at the last keyframe
+    rounds to zero (before: "information matrix is not positive definite at keyframe 200", no result)."""
+    gtsam = pytest.importorskip("gtsam")  # noqa: F841
+    from bins500_graph.calibration.file import calibration_from_dict
+    from bins500_graph.prefilter.stage import clean_imu
+    from bins500_graph.smoother import smooth
+
+    rec = drive_factory("straight", duration_s=200.0, align_s=60.0, imu_rate_hz=100.0, gnss_rate_hz=1.0, seed=2)
+    fac = calibration_from_dict(rec.meta.factory_calibration)
+    cfg = {"calibration_states": "none", "gnss": {"use_position": False, "use_velocity": False},
+           "alignment": {"zero_velocity": False, "zero_rotation": False, "known_position": False},
+           "prior": {"initial_pos_sd_m": 1e12, "initial_vel_sd_mps": 1e12, "initial_att_sd_deg": 1e6}}
+    res = smooth(rec, clean_imu(rec, fac, None), rec.truth, cfg, fac)
+    assert res.info["solver"]["ok"] and res.info["solver"]["regularised"]
+    assert np.all(np.isfinite(res.trajectory.to_numpy()))
+    flags = res.flags[(res.flags["source"] == "smoother") & (res.flags["kind"] == "covariance_regularised")]
+    assert len(flags) == len(res.info["solver"]["regularised"])
+    assert set(flags["severity"]) == {"degraded"}
+    # started from truth with no aiding: the smoothed path stays on it (the regularisation touches the
+    # marginals only, not the solution)
+    from bins500_graph.evaluation.metrics import navigation_errors
+
+    err = navigation_errors(res.trajectory, rec.truth)
+    assert err["pos_h"].max() < 5.0  # 200 s of free inertial at the simulator's noise; measured < 1 m

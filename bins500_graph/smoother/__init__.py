@@ -76,6 +76,30 @@ def _robust_weight(r: np.ndarray, kernel: str, threshold: float) -> np.ndarray:
     return np.ones_like(r)
 
 
+def _solver_flags(sol, regularised: Mapping[int, float], t_kf: np.ndarray, interval_s: float) -> pd.DataFrame:
+    """Flags of a system that needed help: ``smoother/covariance_regularised`` (degraded) at each keyframe
+    whose marginals took a weak regularising prior (:mod:`bins500_graph.smoother.covariance`; the
+    calibration block: untimed), ``smoother/solver_damping`` (note, untimed) when LM had to raise its
+    damping because a solve was not positive definite."""
+    rows = []
+    for k, delta in sorted(regularised.items()):
+        if k >= 0:
+            t = float(t_kf[k])
+            rows.append((t - interval_s, t + interval_s, "covariance_regularised",
+                         f"information matrix not positive definite at keyframe {k}: weak prior {delta:g} (scaled) "
+                         "added; its sigmas are those of the regularised system"))
+        else:
+            rows.append((np.nan, np.nan, "covariance_regularised",
+                         f"calibration block not positive definite: weak prior {delta:g} (scaled) added"))
+    frame = flag_frame([r[0] for r in rows], [r[1] for r in rows], ["smoother"] * len(rows), [r[2] for r in rows],
+                       ["degraded"] * len(rows), np.ones(len(rows)), [r[3] for r in rows])
+    if sol.damping_raised:
+        frame = pd.concat([frame, flag_frame([np.nan], [np.nan], ["smoother"], ["solver_damping"], ["note"], [1],
+                                             [f"LM raised its damping {sol.damping_raised} times: a damped system "
+                                              "was not positive definite"])], ignore_index=True)
+    return frame
+
+
 def smoother_flags(residuals: Mapping[str, np.ndarray], gnss_times: Mapping[str, np.ndarray], t_kf: np.ndarray,
                    imu: CleanImu, rec: Recording, *, kernel: str, threshold: float) -> pd.DataFrame:
     """Flagged segments of a smoothed run (vectorised).
@@ -196,10 +220,16 @@ def smooth(rec: Recording, imu: CleanImu, initial: pd.DataFrame, config: Mapping
     sd_euler = np.full((N, len(EULER_SD_COLUMNS)), np.nan)
     sd_bias = np.full((N, 6), np.nan)
     cov_c = np.full((cs.size, cs.size), np.nan)
+    regularised: dict[int, float] = {}
     if settings.covariance:
         layout = KeyLayout.from_values(values)
         A, _ = whitened_system(sg.graph, values, layout)
-        marg = ChainArrowSystem(None, N, cs.size, jacobian=A).marginals()
+        marg = ChainArrowSystem(None, N, cs.size, jacobian=A).marginals(regularise=True)
+        regularised = marg.regularised
+        if regularised:
+            log.warning("smoother: the information matrix is not positive definite at %d block(s) (%s); weak "
+                        "regularising priors added, their sigmas are those of the regularised system",
+                        len(regularised), ", ".join(f"keyframe {k}" if k >= 0 else "calibration" for k in regularised))
         Kc = marg.keyframe
         cov_pos_n = np.einsum("kij,kjl,kml->kim", R_nb, Kc[:, 3:6, 3:6], R_nb)
         cov_vel_n = np.einsum("kij,kjl,kml->kim", R_ne, Kc[:, 6:9, 6:9], R_ne)
@@ -235,13 +265,19 @@ def smooth(rec: Recording, imu: CleanImu, initial: pd.DataFrame, config: Mapping
     chi2 = {k: {"chi2": float(np.sum(v ** 2)), "n": int(v.size)} for k, v in resid.items()}
     flags = smoother_flags(resid, {k: np.asarray(v, float) for k, v in sg.gnss_times.items()}, sg.t_kf, imu, rec,
                            kernel=settings.gnss.robust_kernel, threshold=float(settings.gnss.robust_threshold))
+    solver_flags = _solver_flags(sol, regularised, sg.t_kf, float(settings.keyframe_interval_s))
     if extra_flags is not None and len(extra_flags):
-        flags = merge_flags(pd.concat([flags, extra_flags], ignore_index=True))
+        solver_flags = pd.concat([solver_flags, extra_flags], ignore_index=True)
+    if len(solver_flags):
+        flags = merge_flags(pd.concat([flags, solver_flags], ignore_index=True))
     timing["total_s"] = time.perf_counter() - t0
     info = dict(sg.info)
     info.update({"timing": timing, "solver": {"initial_error": sol.initial_error, "final_error": sol.final_error,
                                               "iterations": sol.iterations, "converged": sol.converged,
-                                              "reason": sol.reason, "ok": solver_ok},
+                                              "reason": sol.reason, "ok": solver_ok,
+                                              "damping_raised": sol.damping_raised,
+                                              "regularised": {("calibration" if k < 0 else str(k)): v
+                                                              for k, v in regularised.items()}},
                  "chi2": chi2, "frame": "ecef", "gnss_times": {k: v.tolist() for k, v in sg.gnss_times.items()},
                  "flags": flag_counts(flags)})
     log.info("smoother: %d keyframes, error %.6g -> %.6g in %d iterations, %.2f s", N, sol.initial_error,

@@ -19,6 +19,15 @@ inverse), and the calibration arrow enters through ``W = A_chain^-1 C``:
 ``Sigma_cc = (G - C^T W)^-1`` and ``Sigma_kk += W_k Sigma_cc W_k^T`` (``docs/smoother.md`` section 6).
 Cost: linear in the number of keyframes.
 
+A system that is not positive definite (a direction the drive leaves without information, or one
+whose ties between keyframes are so tight that the recursion's pivots round to zero: a near-constant
+gyro bias at standstill; DESIGN.md pitfall 3) is not a failure of the marginals: :meth:`ChainArrowSystem.
+factor` with ``regularise=True`` adds a weak prior ``delta I`` to the scaled diagonal block of the
+keyframe whose pivot failed (``delta`` from :data:`REG_FIRST`, times :data:`REG_STEP` until the
+recursion passes, at most :data:`REG_MAX`: a prior whose sigma is ``1 / sqrt(delta)`` times the
+conditional sigma of that keyframe's states, i.e. weak) and the same to the calibration block where its
+Schur complement fails; :attr:`ChainArrowSystem.regularised` lists them (the smoother flags them).
+
 References
 ----------
 Rauch, H. E., Tung, F., Striebel, C. T. (1965). Maximum likelihood estimates of linear dynamic
@@ -42,6 +51,11 @@ from numba import njit
 from bins500_graph.base.errors import Bins500Error
 
 BLOCK = 15  # pose 6 (rot, pos in body axes), velocity 3 (ECEF), bias 6 ([acc; gyro])
+REG_FIRST = 1.0e-10  # first regularising prior on a failed keyframe (scaled system: unit diagonal)
+REG_STEP = 100.0  # ... multiplied by this until the recursion passes
+REG_MAX = 1.0e-2  # ... at most (a prior 10 times the conditional sigma)
+REG_MAX_ATTEMPTS = 200  # factorisations one regularisation may take
+CALIBRATION_BLOCK = -1  # the key of the calibration block in ``regularised``
 
 
 @dataclass(frozen=True)
@@ -58,6 +72,7 @@ class ChainMarginals:
     keyframe: np.ndarray
     calibration: np.ndarray
     keyframe_calibration: np.ndarray
+    regularised: dict = None  # keyframe (or CALIBRATION_BLOCK) -> weak prior delta added; empty: none
 
 @njit(cache=True)
 def _chol_inverse(S, out):
@@ -222,8 +237,12 @@ class ChainArrowSystem:
         else:
             D, U, C, G = self._blocks_from_information(H, N, nc)
         diag = np.concatenate([np.diagonal(D, axis1=1, axis2=2).ravel(), np.diag(G)])
-        if np.any(diag <= 0):
-            raise Bins500Error("information matrix has a zero diagonal entry: an unconstrained state")
+        if not np.all(np.isfinite(diag)):
+            raise Bins500Error("information matrix is not finite")
+        # an unconstrained state (zero diagonal) keeps a zero scaled diagonal: damping or a regularising
+        # prior handles it (factor)
+        self.unconstrained = np.flatnonzero(diag <= 0)
+        diag = np.where(diag > 0, diag, 1.0)
         d = 1.0 / np.sqrt(diag)
         dk = d[:n_chain].reshape(N, BLOCK)
         dc = d[n_chain:]
@@ -235,6 +254,7 @@ class ChainArrowSystem:
         self.N, self.nc, self.d = N, nc, d
         self.diag = diag
         self._lam = None
+        self.regularised: dict[int, float] = {}
 
     @staticmethod
     def _blocks_from_information(H, N: int, nc: int):
@@ -260,19 +280,49 @@ class ChainArrowSystem:
         G = H[n_chain:, n_chain:].toarray() if nc else np.zeros((0, 0))
         return D, U, C, G
 
-    def factor(self, lam: float = 0.0) -> None:
-        """Block Cholesky of the chain of ``Hs + lam I`` and the arrow's Schur complement."""
+    def factor(self, lam: float = 0.0, regularise: bool = False) -> None:
+        """Block Cholesky of the chain of ``Hs + lam I`` and the arrow's Schur complement.
+
+        ``regularise``: where a pivot fails, add the weak prior of the module docstring to that block
+        and factor again (recorded in :attr:`regularised`); otherwise a failure raises."""
         nc = self.nc
-        Sinv, W, failed = _factor_kernel(self.D, self.U, self.C, float(lam))
-        if failed >= 0:
-            raise Bins500Error(f"information matrix is not positive definite at keyframe {failed}")
-        schur_chol = np.zeros((nc, nc))
-        if nc:
-            schur = self.G + lam * np.eye(nc) - np.einsum("kia,kib->ab", self.C, W)
-            try:
-                schur_chol = np.linalg.cholesky(0.5 * (schur + schur.T))
-            except np.linalg.LinAlgError:
-                raise Bins500Error("calibration block of the information matrix is not positive definite") from None
+        reg = dict(self.regularised) if regularise else {}
+        for _ in range(REG_MAX_ATTEMPTS):
+            D = self.D
+            if any(k != CALIBRATION_BLOCK for k in reg):
+                D = self.D.copy()
+                for k, delta in reg.items():
+                    if k != CALIBRATION_BLOCK:
+                        D[k] += delta * np.eye(BLOCK)
+            Sinv, W, failed = _factor_kernel(D, self.U, self.C, float(lam))
+            if failed >= 0:
+                if not regularise:
+                    raise Bins500Error(f"information matrix is not positive definite at keyframe {failed}")
+                reg[failed] = reg.get(failed, REG_FIRST / REG_STEP) * REG_STEP
+                if reg[failed] > REG_MAX:
+                    raise Bins500Error(f"information matrix is not positive definite at keyframe {failed}, "
+                                       f"not even with a regularising prior of {REG_MAX:g}")
+                continue
+            schur_chol = np.zeros((nc, nc))
+            if nc:
+                schur = self.G + (lam + reg.get(CALIBRATION_BLOCK, 0.0)) * np.eye(nc) - np.einsum("kia,kib->ab",
+                                                                                                   self.C, W)
+                try:
+                    schur_chol = np.linalg.cholesky(0.5 * (schur + schur.T))
+                except np.linalg.LinAlgError:
+                    if not regularise:
+                        raise Bins500Error("calibration block of the information matrix is not positive "
+                                           "definite") from None
+                    reg[CALIBRATION_BLOCK] = reg.get(CALIBRATION_BLOCK, REG_FIRST / REG_STEP) * REG_STEP
+                    if reg[CALIBRATION_BLOCK] > REG_MAX:
+                        raise Bins500Error("calibration block of the information matrix is not positive "
+                                           f"definite, not even with a regularising prior of {REG_MAX:g}") from None
+                    continue
+            break
+        else:
+            raise Bins500Error(f"information matrix is not positive definite: {len(reg)} blocks regularised in "
+                               f"{REG_MAX_ATTEMPTS} factorisations")
+        self.regularised = reg
         self._lam, self._Sinv, self._W, self._schur_chol = lam, Sinv, W, schur_chol
 
     def _chain_solve(self, r: np.ndarray) -> np.ndarray:
@@ -298,10 +348,12 @@ class ChainArrowSystem:
             xa = xa0
         return d * np.concatenate([xa.ravel(), xc])
 
-    def marginals(self) -> "ChainMarginals":
-        """Diagonal blocks of ``H^-1`` (backward RTS recursion plus the arrow correction)."""
+    def marginals(self, regularise: bool = True) -> "ChainMarginals":
+        """Diagonal blocks of ``H^-1`` (backward RTS recursion plus the arrow correction); a system that
+        is not positive definite is regularised (``regularise``, the module docstring) and says so in
+        ``ChainMarginals.regularised``."""
         if self._lam != 0.0:
-            self.factor(0.0)
+            self.factor(0.0, regularise=regularise)
         N, nc, W = self.N, self.nc, self._W
         Sig = _marginal_kernel(self._Sinv, self.U)
         if nc:
@@ -317,7 +369,8 @@ class ChainArrowSystem:
         Sig = Sig * dk[:, :, None] * dk[:, None, :]
         cross = cross * dk[:, :, None] * dc[None, None, :]
         cc = cc * dc[:, None] * dc[None, :]
-        return ChainMarginals(keyframe=Sig, calibration=cc, keyframe_calibration=cross)
+        return ChainMarginals(keyframe=Sig, calibration=cc, keyframe_calibration=cross,
+                              regularised=dict(self.regularised))
 
 
 def chain_arrow_marginals(H: sp.spmatrix, n_keyframes: int, n_calib: int) -> ChainMarginals:

@@ -14,7 +14,9 @@ quadratic in the graph size) and, at FOG noise levels, its Cholesky can throw
    error fell (gain ratio > 0), decreasing lambda; otherwise it raises lambda and retries.
 
 The log records iteration, error, lambda, gain ratio, step norm and time; the caller checks that
-the optimiser iterated and that the error fell.
+the optimiser iterated and that the error fell.  A damped system that is not positive definite (the
+chain recursion fails, or the step is not finite) is not an error: lambda is raised (stronger damping)
+and the count returned (``damping_raised``; the smoother flags it).
 
 References
 ----------
@@ -129,6 +131,7 @@ class SolverResult:
     iterations: int
     converged: bool
     reason: str
+    damping_raised: int = 0  # times lambda was raised because the damped system was not positive definite
 
 
 def levenberg_marquardt(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, *,
@@ -159,6 +162,7 @@ def levenberg_marquardt(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
                                       "step_norm": 0.0, "accepted": True, "time_s": 0.0}]
     converged, reason = False, "max_iterations"
     it = 0
+    damping_raised = 0
     for it in range(1, max_iterations + 1):
         A, b = whitened_system(graph, values, layout)
         if chain is not None:
@@ -174,6 +178,7 @@ def levenberg_marquardt(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
             except Bins500Error:
                 delta = np.full(layout.n, np.nan)
             if not np.all(np.isfinite(delta)):
+                damping_raised += 1  # stronger damping: the system at this lambda is not positive definite
                 lam *= lambda_factor
                 if lam > lambda_max:
                     break
@@ -214,4 +219,4 @@ def levenberg_marquardt(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
         log.warning("smoother LM did not reduce the error (%.6g -> %.6g)", err0, err)
     return SolverResult(values=values, log=entries, initial_error=err0, final_error=err,
                         iterations=sum(1 for e in entries[1:] if e["accepted"]), converged=converged,
-                        reason=reason)
+                        reason=reason, damping_raised=damping_raised)
