@@ -52,6 +52,9 @@ TRUTH_GM_COLUMNS = (tuple(f"gyro_gm_{a}" for a in AXES)  # [rad/s]
                     + tuple(f"accel_gm_{a}" for a in AXES))  # [m/s^2]
 
 TEMPERATURE_COLUMNS = ("temp_c",)  # IMU temperature [deg C]
+#: the optional odometer (wheel speed) table: signed speed of the vehicle reference point along the vehicle's
+#: forward axis [m/s] and its 1-sigma [m/s] (NaN: the filter's odometer.sd_mps)
+ODOMETER_COLUMNS = ("speed_mps", "sd_mps")
 
 #: a reference trajectory (another solution of the drive: a post-processor's, a better INS): the IMU point,
 #: NAV_COLUMNS [rad, m, m/s, rad] (NaN where the source has no such value, e.g. no attitude) and 1-sigma
@@ -83,16 +86,21 @@ class SensorMeta:
 
 @dataclass(frozen=True)
 class InstallationMeta:
-    """Mounting of the IMU in the vehicle and the lever arms.
+    """Mounting of the IMU in the vehicle, the lever arms and what the vehicle is.
 
-    ``R_vb`` rotates IMU-body vectors into the vehicle frame (3, 3); ``lever_imu_to_ant_b`` [m]
-    is the GNSS antenna phase centre relative to the IMU origin, in IMU axes; ``vehicle`` says what
-    carries the IMU (:data:`VEHICLES`).
+    ``R_vb`` rotates IMU-body vectors into the vehicle frame (3, 3, vehicle axes forward-right-down);
+    ``lever_imu_to_ant_b`` [m] is the GNSS antenna phase centre relative to the IMU origin, in IMU axes;
+    ``vehicle`` says what carries the IMU (:data:`VEHICLES`).  ``lever_imu_to_vehicle_ref_b`` [m] (3,) is the
+    vehicle's reference point relative to the IMU origin, IMU axes: the point of a land vehicle whose lateral
+    and vertical velocities vanish (the rear-axle centre on the road), where the wheel speed is measured;
+    None when unknown (the non-holonomic constraint then takes the IMU origin with a sigma widened by the
+    angular rate, ``docs/land-vehicle-aiding.md``).
     """
 
     R_vb: np.ndarray = field(default_factory=lambda: np.eye(3))
     lever_imu_to_ant_b: np.ndarray = field(default_factory=lambda: np.zeros(3))
     vehicle: str = "unknown"
+    lever_imu_to_vehicle_ref_b: np.ndarray | None = None
 
     def __post_init__(self):
         if self.vehicle not in VEHICLES:
@@ -158,6 +166,8 @@ class Recording:
         Index ``t_s``, columns :data:`REFERENCE_COLUMNS`: a reference solution of the drive at the IMU
         point (lever arm and time offset applied at import, ``meta.source["reference"]`` says how);
         metrics use it where there is no truth.
+    odometer : pandas.DataFrame or None
+        Index ``t_s``, columns :data:`ODOMETER_COLUMNS` (wheel speed at the vehicle reference point).
     """
 
     imu: pd.DataFrame
@@ -166,6 +176,7 @@ class Recording:
     truth: pd.DataFrame | None = None
     temperature: pd.DataFrame | None = None
     reference: pd.DataFrame | None = None
+    odometer: pd.DataFrame | None = None
 
     @property
     def duration_s(self) -> float:

@@ -48,6 +48,7 @@ from bins500_graph.base.tables import (
     FIX_NONE,
     GNSS_COLUMNS,
     IMU_COLUMNS,
+    ODOMETER_COLUMNS,
     TEMPERATURE_COLUMNS,
     TRUTH_COLUMNS,
     Recording,
@@ -80,7 +81,7 @@ class Finding:
     severity : {"error", "repair", "note", "info"}
     kind : str
         Stable identifier, e.g. ``"imu_duplicate_time"``.
-    table : {"imu", "gnss", "temperature", "truth"}
+    table : {"imu", "gnss", "temperature", "odometer", "truth"}
     message : str
         One line for humans.
     count : int
@@ -403,7 +404,11 @@ def _analyse(rec: Recording, path=None):
         check_columns(rec.truth, TRUTH_COLUMNS, "truth", path)
     temp = _analyse_simple("temperature", rec.temperature, TEMPERATURE_COLUMNS, repair=True)
     truth = _analyse_simple("truth", rec.truth, TRUTH_COLUMNS, repair=False)
-    return imu, gnss, temp, truth, imu_values
+    if rec.odometer is not None:
+        check_columns(rec.odometer, ODOMETER_COLUMNS, "odometer", path)
+    # a NaN sigma is allowed (the filter's default); a NaN speed is dropped
+    odo = _analyse_simple("odometer", rec.odometer, ("speed_mps",), repair=True)
+    return imu, gnss, (temp, odo), truth, imu_values
 
 
 def inspect_recording(rec: Recording) -> dict[str, Any]:
@@ -416,9 +421,9 @@ def inspect_recording(rec: Recording) -> dict[str, Any]:
         "findings": [Finding.to_dict(), ...]}``; stats hold counts, measured rates [Hz], first and
         last times [s], the IMU gap list and the values the unit checks looked at.
     """
-    imu, gnss, temp, truth, _ = _analyse(rec)
-    findings = imu.findings + gnss.findings + temp[0] + truth[0]
-    return {"imu": imu.stats, "gnss": gnss.stats, "temperature": temp[1], "truth": truth[1],
+    imu, gnss, (temp, odo), truth, _ = _analyse(rec)
+    findings = imu.findings + gnss.findings + temp[0] + odo[0] + truth[0]
+    return {"imu": imu.stats, "gnss": gnss.stats, "temperature": temp[1], "odometer": odo[1], "truth": truth[1],
             "findings": [f.to_dict() for f in findings]}
 
 
@@ -456,8 +461,8 @@ def validate_recording(rec: Recording, path=None) -> Recording:
     Bins500Error
         One line naming ``path`` and the first problem that cannot be repaired.
     """
-    imu, gnss, temp, truth, imu_values = _analyse(rec, path)
-    findings = imu.findings + gnss.findings + temp[0] + truth[0]
+    imu, gnss, (temp, odo), truth, imu_values = _analyse(rec, path)
+    findings = imu.findings + gnss.findings + temp[0] + odo[0] + truth[0]
     for f in findings:
         if f.severity == "error":
             raise Bins500Error(f.message, path)
@@ -480,6 +485,10 @@ def validate_recording(rec: Recording, path=None) -> Recording:
         df = rec.temperature[temp[2]].copy()
         df.attrs = dict(rec.temperature.attrs)
         changes["temperature"] = df
+    if odo[2] is not None and not odo[2].all():
+        df = rec.odometer[odo[2]].copy()
+        df.attrs = dict(rec.odometer.attrs)
+        changes["odometer"] = df
 
     where = "" if path is None else f"{path}: "
     for f in findings:

@@ -60,6 +60,8 @@ def run(recording: Path, json_out: bool = False) -> dict[str, Any]:
          if info["gnss_available"] else "none (free-inertial)"),
         ("receiver", sensor.get("gnss_receiver", "-")),
         ("temperature", f"{info['temperature_sample_count']} samples"),
+        ("odometer", f"{info['odometer_sample_count']} samples at {_fmt(info['odometer_rate_hz'])} Hz"
+         if info.get("odometer_sample_count") else "none"),
         ("truth", f"{info['truth_sample_count']} samples at {_fmt(info['truth_rate_hz'])} Hz"
          if info["has_truth"] else "none"),
         ("reference", (f"{info['reference_message_count']} messages ("
@@ -67,6 +69,9 @@ def run(recording: Path, json_out: bool = False) -> dict[str, Any]:
          if info.get("has_reference") else "none"),
         ("R_vb", "[" + "; ".join(" ".join(f"{x:.9g}" for x in row) for row in inst["R_vb"]) + "]"),
         ("lever IMU->antenna", " ".join(f"{x:+.3f}" for x in inst["lever_imu_to_ant_b_m"]) + " m (b)"),
+        ("vehicle", inst.get("vehicle", "unknown") + (
+            ", reference point " + " ".join(f"{x:+.3f}" for x in inst["lever_imu_to_vehicle_ref_b_m"]) + " m (b)"
+            if inst.get("lever_imu_to_vehicle_ref_b_m") is not None else ", reference point unknown")),
         ("factory calibration", "snapshot present" if info["factory_calibration"] else "none"),
         ("true sensor errors", "present (simulated drive)" if info["true_sensor_errors"] else "none"),
         ("alignment", ", ".join(f"{k} {_fmt(v)}" for k, v in info["alignment"].items()) or "-"),

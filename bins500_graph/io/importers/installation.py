@@ -13,6 +13,7 @@ with the unit in every key (``calib/installations/*.yaml``; ``docs/importers.md`
     lever_arms_m:                              # points from the system origin, vehicle FRD [m]
       imu: [0.0, 0.0, -0.65]
       gnss_antenna: [0.0, -0.05, -0.65]
+      vehicle_ref: [-1.3, 0.0, 0.0]            # optional: the rear-axle centre on the road
     time: {imu_time_offset_s: -0.125}          # added to every IMU time stamp
     height: {reference: msl, geoid_undulation_m: -17.0}
 
@@ -29,7 +30,11 @@ carries no centripetal acceleration in turns (regression coefficient -0.002 agai
 other order); see ``docs/importers.md``.
 
 The lever arm handed to the recording is the antenna relative to the IMU in IMU axes,
-``lever_imu_to_ant_b = R_vb.T @ (p_ant_v - p_imu_v)``.
+``lever_imu_to_ant_b = R_vb.T @ (p_ant_v - p_imu_v)``; the vehicle reference point (where a land
+vehicle's lateral and vertical velocities vanish and the wheel speed is measured: the rear-axle centre)
+likewise, ``lever_imu_to_vehicle_ref_b = R_vb.T @ (p_ref_v - p_imu_v)`` (files that give the lever arm
+in IMU axes, ``lever_imu_to_ant_b_m``, give it as ``lever_imu_to_vehicle_ref_b_m``).  Without it the
+reference point is unknown (the recording says so; the filter then widens the constraint's sigma).
 
 Heights.  ``reference: ellipsoid`` (heights are WGS-84 ellipsoidal; nothing to do) or ``reference:
 msl`` with a constant ``geoid_undulation_m`` N (``h = H_msl + N``).  A geoid model is not used: over a
@@ -72,10 +77,11 @@ GPS_EPOCH_UNIX_S = 315_964_800  # 1980-01-06T00:00:00 on the 1970 calendar (GPST
 GPS_EPOCH_UNIX_NS = GPS_EPOCH_UNIX_S * 1_000_000_000
 
 _TOP_KEYS = ("schema_version", "description", "vehicle", "sensor", "imu_mounting", "lever_arms_m",
-             "lever_imu_to_ant_b_m", "time", "height")
+             "lever_imu_to_ant_b_m", "lever_imu_to_vehicle_ref_b_m", "time", "height")
 _SENSOR_KEYS = ("model", "serial", "gnss_receiver")
 _MOUNT_KEYS = ("rpy_deg", "boresight_rpy_deg")
 _LEVER_KEYS = ("imu", "gnss_antenna")
+_LEVER_OPTIONAL_KEYS = ("vehicle_ref",)
 _TIME_KEYS = ("imu_time_offset_s",)
 _HEIGHT_KEYS = ("reference", "geoid_undulation_m")
 HEIGHT_REFERENCES = ("ellipsoid", "msl")
@@ -112,6 +118,8 @@ class Installation:
         Rotation from IMU axes ``b`` to vehicle axes ``v`` (FRD).
     lever_imu_to_ant_b : (3,) ndarray [m]
         Antenna phase centre relative to the IMU origin, IMU axes.
+    lever_imu_to_vehicle_ref_b : (3,) ndarray [m] or None
+        The vehicle reference point (rear-axle centre) relative to the IMU origin, IMU axes; None: unknown.
     imu_time_offset_s : float [s]
         Added to every IMU time stamp.
     height : HeightSpec
@@ -125,6 +133,7 @@ class Installation:
 
     R_vb: np.ndarray = field(default_factory=lambda: np.eye(3))
     lever_imu_to_ant_b: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    lever_imu_to_vehicle_ref_b: np.ndarray | None = None
     imu_time_offset_s: float = 0.0
     height: HeightSpec = field(default_factory=HeightSpec)
     sensor: dict[str, str] = field(default_factory=dict)
@@ -135,9 +144,11 @@ class Installation:
 
     def meta(self) -> InstallationMeta:
         """The recording's :class:`~bins500_graph.base.tables.InstallationMeta`."""
+        ref = self.lever_imu_to_vehicle_ref_b
         return InstallationMeta(R_vb=np.array(self.R_vb, dtype=float),
                                 lever_imu_to_ant_b=np.array(self.lever_imu_to_ant_b, dtype=float),
-                                vehicle=self.vehicle)
+                                vehicle=self.vehicle,
+                                lever_imu_to_vehicle_ref_b=None if ref is None else np.array(ref, dtype=float))
 
     def sensor_meta(self, imu_rate_hz: float, output: str, *, default_model: str = "unknown",
                     default_serial: str = "unknown", default_receiver: str = "unknown") -> SensorMeta:
@@ -153,6 +164,8 @@ class Installation:
                 "R_vb": np.asarray(self.R_vb).round(12).tolist(),
                 "lever_imu_to_ant_b_m": np.asarray(self.lever_imu_to_ant_b).round(12).tolist(),
                 "imu_time_offset_s": self.imu_time_offset_s, "vehicle": self.vehicle,
+                "lever_imu_to_vehicle_ref_b_m": (None if self.lever_imu_to_vehicle_ref_b is None else
+                                                 np.asarray(self.lever_imu_to_vehicle_ref_b).round(12).tolist()),
                 "height_reference": self.height.reference,
                 "geoid_undulation_m": self.height.geoid_undulation_m}
 
@@ -277,21 +290,30 @@ def installation_from_dict(content: Mapping[str, Any], path=None) -> Installatio
         # nominal mounting first (IMU -> nominal vehicle axes), then the residual in vehicle axes
         R_vb = rpy_to_R(*(bore * DEG_TO_RAD)) @ rpy_to_R(*(rpy * DEG_TO_RAD))
 
-    if "lever_arms_m" in content and "lever_imu_to_ant_b_m" in content:
-        fail("give either lever_arms_m (vehicle frame points) or lever_imu_to_ant_b_m, not both", path)
+    if "lever_arms_m" in content and ("lever_imu_to_ant_b_m" in content
+                                      or "lever_imu_to_vehicle_ref_b_m" in content):
+        fail("give either lever_arms_m (vehicle frame points) or lever_imu_to_ant_b_m / "
+             "lever_imu_to_vehicle_ref_b_m (IMU axes), not both", path)
     lever_b = np.zeros(3)
+    ref_b = None
     if "lever_arms_m" in content:
-        arms = check_keys(content["lever_arms_m"], _LEVER_KEYS, "lever_arms_m", path)
+        arms = check_keys(content["lever_arms_m"], _LEVER_KEYS + _LEVER_OPTIONAL_KEYS, "lever_arms_m", path)
         missing = [k for k in _LEVER_KEYS if k not in arms]
         if missing:
             fail(f"lever_arms_m lacks {missing}", path)
         p_imu_v = vector3(arms["imu"], "lever_arms_m.imu", path)
         p_ant_v = vector3(arms["gnss_antenna"], "lever_arms_m.gnss_antenna", path)
         lever_b = R_vb.T @ (p_ant_v - p_imu_v)
-    elif "lever_imu_to_ant_b_m" in content:
-        lever_b = vector3(content["lever_imu_to_ant_b_m"], "lever_imu_to_ant_b_m", path)
-    if np.linalg.norm(lever_b) > 50.0:
-        fail(f"lever arm of {np.linalg.norm(lever_b):.1f} m is implausible (units are metres)", path)
+        if "vehicle_ref" in arms:
+            ref_b = R_vb.T @ (vector3(arms["vehicle_ref"], "lever_arms_m.vehicle_ref", path) - p_imu_v)
+    else:
+        if "lever_imu_to_ant_b_m" in content:
+            lever_b = vector3(content["lever_imu_to_ant_b_m"], "lever_imu_to_ant_b_m", path)
+        if "lever_imu_to_vehicle_ref_b_m" in content:
+            ref_b = vector3(content["lever_imu_to_vehicle_ref_b_m"], "lever_imu_to_vehicle_ref_b_m", path)
+    for name, lever in (("antenna", lever_b), ("vehicle reference", ref_b)):
+        if lever is not None and np.linalg.norm(lever) > 50.0:
+            fail(f"{name} lever arm of {np.linalg.norm(lever):.1f} m is implausible (units are metres)", path)
 
     offset_s = 0.0
     if "time" in content:
@@ -302,7 +324,8 @@ def installation_from_dict(content: Mapping[str, Any], path=None) -> Installatio
     height = HeightSpec()
     if "height" in content:
         height = parse_height(content["height"], "height", path)
-    return Installation(R_vb=R_vb, lever_imu_to_ant_b=lever_b, imu_time_offset_s=offset_s,
+    return Installation(R_vb=R_vb, lever_imu_to_ant_b=lever_b, lever_imu_to_vehicle_ref_b=ref_b,
+                        imu_time_offset_s=offset_s,
                         height=height, sensor=sensor, vehicle=str(vehicle), content=copy.deepcopy(dict(content)),
                         path=None if path is None else os.fspath(path))
 

@@ -22,7 +22,7 @@ from bins500_graph.base.tables import FIX_NAMES
 from bins500_graph.io.mcap.container import Container, channel_type, open_container
 from bins500_graph.io.mcap.metadata import float_or_nan, meta_from_records
 from bins500_graph.io.mcap.schema import (FORMAT_NAME, IMU_INCREMENT_BATCH, IMU_RATE_BATCH, TOPIC_GNSS, TOPIC_IMU,
-                                          TOPIC_REFERENCE, TOPIC_TEMPERATURE, TOPIC_TRUTH)
+                                          TOPIC_ODOMETER, TOPIC_REFERENCE, TOPIC_TEMPERATURE, TOPIC_TRUTH)
 
 
 def read_info(path) -> dict[str, Any]:
@@ -38,7 +38,7 @@ def read_info(path) -> dict[str, Any]:
         Keys include ``path, size_bytes, sha256, format_version, channels, t0_ns, duration_s,
         imu_rate_hz, imu_sample_count, imu_output, imu_gaps, imu_gap_count, gnss_available,
         gnss_rate_hz, gnss_fix_count, gnss_fix_counts, temperature_sample_count, has_truth,
-        truth_sample_count, sensor, installation, factory_calibration, true_sensor_errors,
+        truth_sample_count, odometer_sample_count, odometer_rate_hz, sensor, installation, factory_calibration, true_sensor_errors,
         alignment, source, findings, sanity_checks`` (SI units, unit in the key).
 
     Raises
@@ -131,6 +131,9 @@ def _info(c: Container) -> dict[str, Any]:
         {name: 0 for name in FIX_NAMES.values()},
         "gnss_jump_count": int(gnss_s.get("jump_count", 0)),
         "temperature_sample_count": int(stats.get("temperature", {}).get("count", 0)) if temp_ch else 0,
+        "odometer_sample_count": int(stats.get("odometer", {}).get("count", 0)) if c.channel(TOPIC_ODOMETER) else 0,
+        "odometer_rate_hz": (float_or_nan(stats.get("odometer", {}).get("rate_hz")) if c.channel(TOPIC_ODOMETER)
+                             else float("nan")),
         "has_truth": truth_ch is not None,
         "truth_sample_count": int(stats.get("truth", {}).get("count", 0)) if truth_ch else 0,
         "truth_rate_hz": float_or_nan(stats.get("truth", {}).get("rate_hz")) if truth_ch else float("nan"),
@@ -138,7 +141,10 @@ def _info(c: Container) -> dict[str, Any]:
         "reference_message_count": c.message_count(c.channel(TOPIC_REFERENCE)) if c.channel(TOPIC_REFERENCE) else 0,
         "sensor": dataclasses.asdict(meta.sensor),
         "installation": {"R_vb": meta.installation.R_vb.tolist(),
-                         "lever_imu_to_ant_b_m": meta.installation.lever_imu_to_ant_b.tolist()},
+                         "lever_imu_to_ant_b_m": meta.installation.lever_imu_to_ant_b.tolist(),
+                         "vehicle": meta.installation.vehicle,
+                         "lever_imu_to_vehicle_ref_b_m": (None if meta.installation.lever_imu_to_vehicle_ref_b is None
+                                                          else meta.installation.lever_imu_to_vehicle_ref_b.tolist())},
         "factory_calibration": meta.factory_calibration,
         "true_sensor_errors": meta.true_sensor_errors,
         "alignment": meta.alignment,

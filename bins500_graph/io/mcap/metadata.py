@@ -63,9 +63,12 @@ def float_or_nan(value: Any) -> float:
 def meta_records(rec: Recording, statistics: dict[str, Any]) -> list[tuple[str, dict[str, str]]]:
     meta = rec.meta
     sensor = dataclasses.asdict(meta.sensor)
-    installation = {"R_vb": np.asarray(meta.installation.R_vb, dtype=float),
-                    "lever_imu_to_ant_b_m": np.asarray(meta.installation.lever_imu_to_ant_b, dtype=float),
-                    "vehicle": meta.installation.vehicle}
+    inst = meta.installation
+    ref = inst.lever_imu_to_vehicle_ref_b
+    installation = {"R_vb": np.asarray(inst.R_vb, dtype=float),
+                    "lever_imu_to_ant_b_m": np.asarray(inst.lever_imu_to_ant_b, dtype=float),
+                    "vehicle": inst.vehicle,
+                    "lever_imu_to_vehicle_ref_b_m": None if ref is None else np.asarray(ref, dtype=float)}
     recording = {"t0_ns": int(meta.t0_ns), "time_system": meta.time_system,
                  "height_reference": meta.height_reference, "gnss_rate_hz": meta.gnss_rate_hz}
     records = [("bins500", {"format": FORMAT_NAME, "format_version": str(FORMAT_VERSION),
@@ -118,10 +121,13 @@ def meta_from_records(records: dict[str, dict[str, str]], path) -> RecordingMeta
         sensor_kw["imu_rate_hz"] = float_or_nan(sensor_kw["imu_rate_hz"])
     inst = load("installation")
     try:
+        # files written before the vehicle keys existed: an unknown vehicle, reference point unknown
+        ref = inst.get("lever_imu_to_vehicle_ref_b_m")
+        vehicle = str(inst.get("vehicle", "unknown"))  # InstallationMeta checks it
         installation = InstallationMeta(
             R_vb=np.asarray(inst["R_vb"], dtype=float).reshape(3, 3),
             lever_imu_to_ant_b=np.asarray(inst["lever_imu_to_ant_b_m"], dtype=float).reshape(3),
-            vehicle=str(inst.get("vehicle", "unknown")))  # absent in recordings written before it existed
+            vehicle=vehicle, lever_imu_to_vehicle_ref_b=None if ref is None else np.asarray(ref, dtype=float).reshape(3))
     except (KeyError, TypeError, ValueError, Bins500Error) as exc:
         raise Bins500Error(f"corrupt 'installation' metadata record ({exc})", path) from None
     return RecordingMeta(

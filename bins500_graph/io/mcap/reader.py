@@ -29,8 +29,9 @@ from bins500_graph.io.mcap.container import (OP_CHUNK, OP_MESSAGE, U16, U32, U64
 from bins500_graph.io.mcap.foxglove_view import FOXGLOVE_TOPICS
 from bins500_graph.io.mcap.metadata import meta_from_records
 from bins500_graph.io.mcap.schema import (GNSS_BATCH, GNSS_FIELDS, IMU_INCREMENT_BATCH, IMU_INCREMENT_FIELDS,
-                                          IMU_RATE_BATCH, IMU_RATE_FIELDS, REFERENCE_BATCH, REFERENCE_FIELDS,
-                                          TEMPERATURE_BATCH, TEMPERATURE_FIELDS, TOPIC_REFERENCE,
+                                          IMU_RATE_BATCH, IMU_RATE_FIELDS, ODOMETER_BATCH, ODOMETER_FIELDS,
+                                          REFERENCE_BATCH, REFERENCE_FIELDS, TEMPERATURE_BATCH, TEMPERATURE_FIELDS,
+                                          TOPIC_ODOMETER, TOPIC_REFERENCE,
                                           TOPIC_GNSS, TOPIC_IMU, TOPIC_TEMPERATURE, TOPIC_TRUTH, TOPIC_TRUTH_SENSOR,
                                           TRUTH_BATCH, TRUTH_FIELDS, TRUTH_SENSOR_BATCH, TRUTH_SENSOR_FIELDS,
                                           fields_to_table, frame_from_block, rates_to_increments, t_s_from_ns)
@@ -79,7 +80,8 @@ def _decode(c: Container, truth: bool) -> Recording:
         raise Bins500Error(f"no IMU channel '{TOPIC_IMU}' in the recording", c.path)
     imu_type = channel_type(c, imu_ch, (IMU_INCREMENT_BATCH, IMU_RATE_BATCH))
     wanted = {imu_ch.id: imu_type}
-    optional = [(TOPIC_GNSS, GNSS_BATCH), (TOPIC_TEMPERATURE, TEMPERATURE_BATCH), (TOPIC_REFERENCE, REFERENCE_BATCH)]
+    optional = [(TOPIC_GNSS, GNSS_BATCH), (TOPIC_TEMPERATURE, TEMPERATURE_BATCH), (TOPIC_REFERENCE, REFERENCE_BATCH),
+                (TOPIC_ODOMETER, ODOMETER_BATCH)]
     if truth:
         optional += [(TOPIC_TRUTH, TRUTH_BATCH), (TOPIC_TRUTH_SENSOR, TRUTH_SENSOR_BATCH)]
     present = {}
@@ -88,7 +90,7 @@ def _decode(c: Container, truth: bool) -> Recording:
         if ch is not None:
             wanted[ch.id] = channel_type(c, ch, (btype,))
             present[topic] = ch.id
-    known = {TOPIC_IMU, TOPIC_GNSS, TOPIC_TEMPERATURE, TOPIC_TRUTH, TOPIC_TRUTH_SENSOR, TOPIC_REFERENCE}
+    known = {TOPIC_IMU, TOPIC_GNSS, TOPIC_TEMPERATURE, TOPIC_TRUTH, TOPIC_TRUTH_SENSOR, TOPIC_REFERENCE, TOPIC_ODOMETER}
     for ch in c.summary.channels.values():
         if ch.topic not in known and ch.topic not in FOXGLOVE_TOPICS:
             log.debug("%s: ignoring unknown channel %s", c.path, ch.topic)
@@ -108,7 +110,7 @@ def _decode(c: Container, truth: bool) -> Recording:
     fields = IMU_INCREMENT_FIELDS if imu_type is IMU_INCREMENT_BATCH else IMU_RATE_FIELDS
     sinks = {imu_ch.id: _Sink(imu_type, counts.get("imu", 0), tuple(f.file for f in fields))}
     table_name = {TOPIC_GNSS: "gnss", TOPIC_TEMPERATURE: "temperature", TOPIC_TRUTH: "truth",
-                  TOPIC_TRUTH_SENSOR: "truth", TOPIC_REFERENCE: "reference"}
+                  TOPIC_TRUTH_SENSOR: "truth", TOPIC_REFERENCE: "reference", TOPIC_ODOMETER: "odometer"}
     for topic, ch_id in present.items():
         sinks[ch_id] = _Sink(wanted[ch_id], counts.get(table_name[topic], 0))
     _collect_messages(c, sinks)
@@ -142,7 +144,8 @@ def _decode(c: Container, truth: bool) -> Recording:
             truth_table[col] = sensor_truth[col].to_numpy()
     return Recording(imu=imu, gnss=gnss, meta=meta, truth=truth_table,
                      temperature=table(TOPIC_TEMPERATURE, TEMPERATURE_FIELDS),
-                     reference=table(TOPIC_REFERENCE, REFERENCE_FIELDS))
+                     reference=table(TOPIC_REFERENCE, REFERENCE_FIELDS),
+                     odometer=table(TOPIC_ODOMETER, ODOMETER_FIELDS))
 
 
 def _decompress(compression: str, payload, size: int) -> bytes:

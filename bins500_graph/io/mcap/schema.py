@@ -6,6 +6,7 @@ Layout (full description in ``docs/recording-format.md``)::
     /imu               bins500_msgs/msg/ImuIncrementBatch  (or ImuRateBatch)  ~0.1 s per message
     /gnss              bins500_msgs/msg/GnssBatch                            ~1 s per message
     /imu/temperature   bins500_msgs/msg/TemperatureBatch                     ~1 s per message
+    /odometer          bins500_msgs/msg/OdometerBatch  (optional wheel speed) ~1 s per message
     /truth             bins500_msgs/msg/TruthBatch  (simulated drives only)  ~1 s per message
     /reference         bins500_msgs/msg/ReferenceBatch (optional)            ~1 s per message
     metadata records   bins500 (format, version), recording, sensor, installation,
@@ -43,6 +44,7 @@ SCHEMA_ENCODING = "ros2msg"
 TOPIC_IMU = "/imu"
 TOPIC_GNSS = "/gnss"
 TOPIC_TEMPERATURE = "/imu/temperature"
+TOPIC_ODOMETER = "/odometer"
 TOPIC_TRUTH = "/truth"
 TOPIC_TRUTH_SENSOR = "/truth/sensor_errors"
 TOPIC_REFERENCE = "/reference"
@@ -95,6 +97,13 @@ TEMPERATURE_BATCH = BatchType(
     (("int64", "t_ns", "sample time [ns]"),
      ("float64", "temp_c", "IMU temperature [deg C]")),
     doc="A batch of IMU temperature samples (about 1 s).")
+ODOMETER_BATCH = BatchType(
+    "bins500_msgs/msg/OdometerBatch",
+    (("int64", "t_ns", "sample time [ns]"),
+     ("float64", "speed_mps", "signed speed of the vehicle reference point along the vehicle's forward axis [m/s]"),
+     ("float64", "sd_mps", "its 1-sigma [m/s], NaN if not given")),
+    doc="A batch of wheel-speed (odometer) samples (about 1 s): the speed of the vehicle's reference point\n"
+        "(installation metadata lever_imu_to_vehicle_ref_b_m), forward positive.")
 TRUTH_BATCH = BatchType(
     "bins500_msgs/msg/TruthBatch",
     (("int64", "t_ns", "time [ns]"),
@@ -140,7 +149,7 @@ REFERENCE_BATCH = BatchType(
     doc="A batch of a reference trajectory of the drive (about 1 s): another solution (a post-processor's,\n"
         "a better INS) carried to the IMU point, lever arm and time offset applied (source metadata).")
 BATCH_TYPES = {t.name: t for t in (IMU_INCREMENT_BATCH, IMU_RATE_BATCH, GNSS_BATCH,
-                                   TEMPERATURE_BATCH, TRUTH_BATCH, TRUTH_SENSOR_BATCH, REFERENCE_BATCH)}
+                                   TEMPERATURE_BATCH, ODOMETER_BATCH, TRUTH_BATCH, TRUTH_SENSOR_BATCH, REFERENCE_BATCH)}
 
 
 @dataclass(frozen=True)
@@ -179,6 +188,7 @@ REFERENCE_FIELDS = TRUTH_FIELDS + (
     _si("sd_pos_n_m", "sd_pos_n"), _si("sd_pos_e_m", "sd_pos_e"), _si("sd_pos_d_m", "sd_pos_d"),
     _si("sd_vel_n_mps", "sd_vel_n"), _si("sd_vel_e_mps", "sd_vel_e"), _si("sd_vel_d_mps", "sd_vel_d"),
     _deg("sd_roll_deg", "sd_roll"), _deg("sd_pitch_deg", "sd_pitch"), _deg("sd_heading_deg", "sd_heading"))
+ODOMETER_FIELDS = (_si("speed_mps", "speed_mps"), _si("sd_mps", "sd_mps"))
 IMU_INCREMENT_FIELDS = ((_si("dt_s", "dt"),) + tuple(_si(f"dtheta_{a}_rad", f"dtheta_{a}") for a in AXES)
                          + tuple(_si(f"dv_{a}_mps", f"dv_{a}") for a in AXES))
 IMU_RATE_FIELDS = (tuple(_si(f"gyro_{a}_rps", f"dtheta_{a}") for a in AXES)

@@ -24,13 +24,14 @@ import pandas as pd
 
 from bins500_graph._version import __version__
 from bins500_graph.base.errors import Bins500Error
-from bins500_graph.base.tables import (GNSS_COLUMNS, IMU_COLUMNS, REFERENCE_COLUMNS, TEMPERATURE_COLUMNS, TRUTH_COLUMNS,
-                                       TRUTH_GM_COLUMNS, Recording, check_columns)
+from bins500_graph.base.tables import (GNSS_COLUMNS, IMU_COLUMNS, ODOMETER_COLUMNS, REFERENCE_COLUMNS,
+                                       TEMPERATURE_COLUMNS, TRUTH_COLUMNS, TRUTH_GM_COLUMNS, Recording, check_columns)
 from bins500_graph.io.mcap.cdr import BatchType
 from bins500_graph.io.mcap.foxglove_view import ViewChannel, foxglove_views
 from bins500_graph.io.mcap.metadata import meta_records
 from bins500_graph.io.mcap.schema import (GNSS_BATCH, GNSS_FIELDS, IMU_BATCH_S, IMU_INCREMENT_BATCH,
                                           IMU_INCREMENT_FIELDS, IMU_RATE_BATCH, IMU_RATE_FIELDS, MESSAGE_ENCODING,
+                                          ODOMETER_BATCH, ODOMETER_FIELDS, TOPIC_ODOMETER,
                                           PROFILE, REFERENCE_BATCH, REFERENCE_FIELDS, SCHEMA_ENCODING, TOPIC_REFERENCE, SLOW_BATCH_S, TEMPERATURE_BATCH,
                                           TEMPERATURE_FIELDS, TOPIC_GNSS, TOPIC_IMU, TOPIC_TEMPERATURE, TOPIC_TRUTH,
                                           TOPIC_TRUTH_SENSOR, TRUTH_BATCH, TRUTH_FIELDS, TRUTH_SENSOR_BATCH,
@@ -175,6 +176,10 @@ def write_recording(path, rec: Recording, *, overwrite: bool = False, foxglove: 
         check_columns(rec.temperature, TEMPERATURE_COLUMNS, "temperature", path)
         tables.append((TOPIC_TEMPERATURE, TEMPERATURE_BATCH, _table_t_ns(rec.temperature, t0_ns, "temperature"),
                        columns_to_file(rec.temperature, TEMPERATURE_FIELDS), SLOW_BATCH_S))
+    if rec.odometer is not None:
+        check_columns(rec.odometer, ODOMETER_COLUMNS, "odometer", path)
+        tables.append((TOPIC_ODOMETER, ODOMETER_BATCH, _table_t_ns(rec.odometer, t0_ns, "odometer"),
+                       columns_to_file(rec.odometer, ODOMETER_FIELDS), SLOW_BATCH_S))
     if rec.truth is not None:
         check_columns(rec.truth, TRUTH_COLUMNS, "truth", path)
         tables.append((TOPIC_TRUTH, TRUTH_BATCH, _table_t_ns(rec.truth, t0_ns, "truth"),
