@@ -146,11 +146,19 @@ def test_ideal_figure8_increments_integrate_back_to_truth(figure8_ideal):
     assert north.max() - north.min() > 50.0
 
 
-def test_continuous_ode_of_exact_rates_matches_truth():
-    """solve_ivp (DOP853) of the full mechanization with omega_ib_b(t), f_b(t) from the trajectory."""
+def _imu_offset_v(rec):
+    """The IMU origin from the vehicle's reference point in vehicle axes, as the simulator placed it."""
+    inst = rec.meta.installation
+    return -(inst.R_vb @ inst.lever_imu_to_vehicle_ref_b)
+
+
+@pytest.mark.parametrize("offset_v", [None, (1.4, -0.1, -0.6)])
+def test_continuous_ode_of_exact_rates_matches_truth(offset_v):
+    """solve_ivp (DOP853) of the full mechanization with omega_ib_b(t), f_b(t) from the trajectory; with the
+    IMU at the reference point and 1.5 m from it (the rear-axle offset of a car: lateral velocity in turns)."""
     prof = build_profile("figure8", duration_s=110.0, align_s=20.0)
     traj = Trajectory.from_profile(prof, lat0=0.97, lon0=0.65, h0=200.0,
-                                   R_vb=rpy_to_R(*np.radians([0.5, -0.3, 1.0])))
+                                   R_vb=rpy_to_R(*np.radians([0.5, -0.3, 1.0])), imu_offset_v=offset_v)
     t_span = (15.0, 110.0)  # standstill, acceleration, a loop and the reversal of the turn
     ev0 = traj.evaluate(np.array([t_span[0]]))
     y0 = np.concatenate([[ev0["lat"][0], ev0["lon"][0], ev0["h"][0]], ev0["vel_n"][0], R_to_quat(ev0["R_nb"][0])])
@@ -172,9 +180,10 @@ def test_continuous_ode_of_exact_rates_matches_truth():
     assert np.max(np.abs(att_err)) < 1e-9
 
 
-def test_position_rates_and_acceleration_are_consistent():
+@pytest.mark.parametrize("offset_v", [None, (1.4, -0.1, -0.6)])
+def test_position_rates_and_acceleration_are_consistent(offset_v):
     prof = build_profile("demo", duration_s=900.0, seed=5)
-    traj = Trajectory.from_profile(prof, lat0=0.97, lon0=0.65, h0=200.0)
+    traj = Trajectory.from_profile(prof, lat0=0.97, lon0=0.65, h0=200.0, imu_offset_v=offset_v)
     t = np.random.default_rng(0).uniform(600.0, 890.0, 500)
     eps = 1e-3
     ev, evp, evm = traj.evaluate(t), traj.evaluate(t + eps), traj.evaluate(t - eps)
@@ -333,7 +342,7 @@ def test_ideal_recording_is_raw_equals_true_with_identity_factory():
     assert np.all(rec.truth[list(GM_COLUMNS)].to_numpy() == 0.0)
     prof = build_profile("figure8", duration_s=150.0, align_s=30.0, seed=2)
     traj = Trajectory.from_profile(prof, lat0=55.98 * DEG_TO_RAD, lon0=37.18 * DEG_TO_RAD, h0=200.0,
-                                   R_vb=rpy_to_R(*np.radians([0.5, -0.3, 1.0])))
+                                   R_vb=rpy_to_R(*np.radians([0.5, -0.3, 1.0])), imu_offset_v=_imu_offset_v(rec))
     dtheta, dv = ideal_imu(traj, rec.imu.index.to_numpy(), t_prev_s=0.0)
     assert np.array_equal(rec.imu[["dtheta_x", "dtheta_y", "dtheta_z"]].to_numpy(), dtheta)
     assert np.array_equal(rec.imu[["dv_x", "dv_y", "dv_z"]].to_numpy(), dv)
@@ -381,7 +390,7 @@ def test_simulated_raw_is_explained_by_the_recorded_errors():
     assert np.all((r_bias_dph >= 0.1 - 1e-9) & (r_bias_dph <= 0.3 + 1e-9))
     prof = build_profile("figure8", duration_s=150.0, align_s=30.0, seed=4)
     traj = Trajectory.from_profile(prof, lat0=55.98 * DEG_TO_RAD, lon0=37.18 * DEG_TO_RAD, h0=200.0,
-                                   R_vb=rec.meta.installation.R_vb)
+                                   R_vb=rec.meta.installation.R_vb, imu_offset_v=_imu_offset_v(rec))
     t = rec.imu.index.to_numpy()
     dtheta, dv = ideal_imu(traj, t, t_prev_s=t[0] - 1 / 200.0)
     faulty = {round(f["t_s"] * 200) for f in errs["faults"]}
@@ -504,7 +513,7 @@ def test_gnss_lever_arm_geometry_is_exact(figure8_ideal):
     # antenna velocity = time derivative of the antenna's ECEF position, in the antenna's NED frame
     prof = build_profile("figure8", seed=3)
     traj = Trajectory.from_profile(prof, lat0=55.98 * DEG_TO_RAD, lon0=37.18 * DEG_TO_RAD, h0=200.0,
-                                   R_vb=rec.meta.installation.R_vb)
+                                   R_vb=rec.meta.installation.R_vb, imu_offset_v=_imu_offset_v(rec))
     t = gnss.index.to_numpy()[150:400:7]
     eps = 1e-3
     *_, r_p = antenna_truth(traj, t + eps, lever)
@@ -578,7 +587,9 @@ def test_simulate_command_writes_a_readable_recording(tmp_path, capsys):
     assert printed["imu_sample_count"] == info["imu_sample_count"]
     rec = read_recording(out)
     assert rec.meta.source["profile"] == "figure8"
-    assert rec.truth["lat"].iloc[0] == pytest.approx(48.1 * DEG_TO_RAD, abs=1e-12)
+    # the vehicle's reference point starts at the origin, the IMU origin (truth, alignment point) beside it
+    assert rec.truth["lat"].iloc[0] == pytest.approx(rec.meta.alignment["lat_deg"] * DEG_TO_RAD, abs=1e-12)
+    assert rec.truth["lat"].iloc[0] == pytest.approx(48.1 * DEG_TO_RAD, abs=3.0 / 6.4e6)
     assert np.allclose(np.diff(rec.gnss.index.to_numpy()), 0.5)
     assert rec.meta.true_sensor_errors["calibration"]["unit"]["serial"] == "DEMO-0001"
     for bad in ("48.1,11.6", "a,b,c", "nan,1,2"):

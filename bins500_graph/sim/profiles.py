@@ -172,6 +172,20 @@ class RampSignal:
                             self.integral_at_start[i] + base * (t - t_i) + d_i * T_i * j)
         return value, rate, integral
 
+    def second_derivative(self, t_s):
+        """Second time derivative at times ``t_s`` (any shape): ``delta S''(u) / T^2``,
+        ``S''(u) = pi^2 / 2 cos(pi u)`` inside a transition (it jumps at the transition's ends), 0 outside."""
+        t = np.asarray(t_s, float)
+        if self.start_s.size == 0:
+            return np.zeros_like(t)
+        idx = np.searchsorted(self.start_s, t, side="right") - 1
+        i = np.maximum(idx, 0)
+        T_i = self.length_s[i]
+        u = (t - self.start_s[i]) / T_i
+        inside = (idx >= 0) & (u > 0.0) & (u < 1.0)
+        return np.where(inside, self.delta[i] * 0.5 * np.pi ** 2 * np.cos(np.pi * np.clip(u, 0.0, 1.0)) / T_i ** 2,
+                        0.0)
+
     @property
     def end_s(self) -> float:
         """End of the last transition [s] (0 when there is none)."""

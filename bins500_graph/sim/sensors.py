@@ -78,6 +78,10 @@ _SECTION_KEYS = {
 }
 _TOP_KEYS = ("schema_version", "name", "model", "gnss_receiver", "factory_calibration", "gyro", "accel",
              "imu", "temperature", "gnss", "installation")
+_OPTIONAL_TOP_KEYS = ("odometer",)
+#: the optional installation key: the vehicle's reference point (rear-axle centre) from the IMU origin, IMU axes
+_INSTALLATION_OPTIONAL_KEYS = ("lever_imu_to_vehicle_ref_m",)
+_ODOMETER_KEYS = ("rate_hz", "residual_scale_ppm", "sd_mps", "quantum_mps")
 
 
 @dataclass(frozen=True)
@@ -132,6 +136,12 @@ class SensorPreset:
     boresight_rpy: np.ndarray
     lever_imu_to_ant_b: np.ndarray
     file: dict
+    #: the vehicle's reference point (rear-axle centre on the road) from the IMU origin, IMU axes [m];
+    #: None: the IMU origin is the reference point
+    lever_imu_to_vehicle_ref_b: np.ndarray | None = None
+    #: the wheel-speed sensor (``odometer`` section, SI): rate_hz, residual_scale (lo, hi) magnitude range
+    #: of its scale-factor error, sd_mps white noise, quantum_mps; None: the preset has none
+    odometer: dict | None = None
 
     def triad(self, name: str) -> TriadNoise:
         return {"gyro": self.gyro, "accel": self.accel}[name]
@@ -161,12 +171,12 @@ def _range(value, key, path) -> tuple:
     return lo, hi
 
 
-def _check_keys(section, allowed, prefix, path) -> None:
+def _check_keys(section, allowed, prefix, path, optional=()) -> None:
     if not isinstance(section, dict):
         _fail(f"{prefix}: expected a mapping", path)
-    unknown = sorted(set(section) - set(allowed))
+    unknown = sorted(set(section) - set(allowed) - set(optional))
     if unknown:
-        _fail(f"unknown key {prefix}.{unknown[0]} (allowed: {', '.join(allowed)})", path)
+        _fail(f"unknown key {prefix}.{unknown[0]} (allowed: {', '.join(tuple(allowed) + tuple(optional))})", path)
     missing = [k for k in allowed if k not in section]
     if missing:
         _fail(f"missing key {prefix}.{missing[0]}", path)
@@ -180,7 +190,7 @@ def sensor_preset_from_dict(d: dict, path=None) -> SensorPreset:
     Bins500Error
         Unknown or missing key, wrong type, bad range; one line naming the file and the key.
     """
-    _check_keys(d, _TOP_KEYS, "preset", path)
+    _check_keys(d, _TOP_KEYS, "preset", path, _OPTIONAL_TOP_KEYS)
     if d["schema_version"] != 1:
         _fail(f"schema_version: unsupported {d['schema_version']!r}", path)
     triads = {}
@@ -213,7 +223,7 @@ def sensor_preset_from_dict(d: dict, path=None) -> SensorPreset:
             stuck_per_h=values["stuck_per_h"],
             stuck_samples=(int(values["stuck_samples"][0]), int(values["stuck_samples"][1])))
     for name, keys in _SECTION_KEYS.items():
-        _check_keys(d[name], keys, name, path)
+        _check_keys(d[name], keys, name, path, _INSTALLATION_OPTIONAL_KEYS if name == "installation" else ())
     temp = d["temperature"]
     temperature = {k: _num(temp[k], f"temperature.{k}", path) for k in ("start_c", "end_c", "tau_s")}
     ripple_c = [_num(v, "temperature.ripple_c", path) for v in temp["ripple_c"]]
@@ -236,12 +246,29 @@ def sensor_preset_from_dict(d: dict, path=None) -> SensorPreset:
     lever = np.array([_num(v, "installation.lever_imu_to_ant_m", path) for v in inst["lever_imu_to_ant_m"]])
     if boresight.shape != (3,) or lever.shape != (3,):
         _fail("installation: boresight_rpy_deg and lever_imu_to_ant_m need 3 numbers each", path)
+    ref = None
+    if "lever_imu_to_vehicle_ref_m" in inst:
+        ref = np.array([_num(v, "installation.lever_imu_to_vehicle_ref_m", path)
+                        for v in inst["lever_imu_to_vehicle_ref_m"]])
+        if ref.shape != (3,):
+            _fail("installation: lever_imu_to_vehicle_ref_m needs 3 numbers", path)
+    odometer = None
+    if "odometer" in d:
+        o = d["odometer"]
+        _check_keys(o, _ODOMETER_KEYS, "odometer", path)
+        lo, hi = _range(o["residual_scale_ppm"], "odometer.residual_scale_ppm", path)
+        odometer = {"rate_hz": _num(o["rate_hz"], "odometer.rate_hz", path),
+                    "residual_scale": (lo * PPM_TO_UNIT, hi * PPM_TO_UNIT),
+                    "sd_mps": _num(o["sd_mps"], "odometer.sd_mps", path),
+                    "quantum_mps": _num(o["quantum_mps"], "odometer.quantum_mps", path)}
+        if odometer["rate_hz"] <= 0.0 or odometer["sd_mps"] < 0.0 or odometer["quantum_mps"] < 0.0:
+            _fail("odometer: rate_hz must be positive, sd_mps and quantum_mps non-negative", path)
     return SensorPreset(name=str(d["name"]), model=str(d["model"]), gnss_receiver=str(d["gnss_receiver"]),
                         factory_calibration=str(d["factory_calibration"]), gyro=triads["gyro"],
                         accel=triads["accel"],
                         dropped_per_h=_num(d["imu"]["dropped_per_h"], "imu.dropped_per_h", path),
                         temperature=temperature, gnss=gnss, boresight_rpy=boresight * DEG_TO_RAD,
-                        lever_imu_to_ant_b=lever, file=d)
+                        lever_imu_to_ant_b=lever, file=d, lever_imu_to_vehicle_ref_b=ref, odometer=odometer)
 
 
 def load_sensor_preset(name_or_path: str | os.PathLike) -> SensorPreset:
@@ -457,6 +484,34 @@ def inject_faults(gyro: np.ndarray, accel: np.ndarray, t_s: np.ndarray, preset: 
     return out["gyro"], out["accel"], keep, faults
 
 
+def odometer_output(speed_mps: np.ndarray, preset: SensorPreset, rng: np.random.Generator) -> tuple[np.ndarray, dict]:
+    """Wheel speed of the reference point: ``(1 + k) v + w``, quantised to ``quantum_mps`` (exactly 0 where
+    the vehicle stands).
+
+    Parameters
+    ----------
+    speed_mps : (m,) ndarray  true signed speed of the vehicle reference point along its x axis [m/s]
+    preset : SensorPreset  with an ``odometer`` section
+    rng : Generator  the odometer's own stream (scale factor, then noise)
+
+    Returns
+    -------
+    speed : (m,) ndarray [m/s]
+    truth : dict  ``scale_error_ppm``, ``sd_mps``, ``quantum_mps``, ``rate_hz`` (human units in the keys)
+    """
+    o = preset.odometer
+    lo, hi = o["residual_scale"]
+    scale = float(rng.choice([-1.0, 1.0]) * rng.uniform(lo, hi))
+    noise = rng.standard_normal(len(speed_mps)) * o["sd_mps"]
+    out = (1.0 + scale) * np.asarray(speed_mps, float) + noise
+    if o["quantum_mps"] > 0.0:
+        out = np.round(out / o["quantum_mps"]) * o["quantum_mps"]
+    out = np.where(np.asarray(speed_mps) == 0.0, 0.0, out)  # wheels that do not turn give no ticks
+    return out, {"scale_error_ppm": scale / PPM_TO_UNIT, "sd_mps": o["sd_mps"], "quantum_mps": o["quantum_mps"],
+                 "rate_hz": o["rate_hz"], "model": "speed = (1 + scale_error) v_ref + white noise, rounded to "
+                                                    "the quantum; v_ref the true speed of the reference point"}
+
+
 def noise_record(preset: SensorPreset) -> dict:
     """The stochastic parameters in human units for ``meta.true_sensor_errors["noise"]``."""
     g, a = preset.gyro, preset.accel
@@ -490,4 +545,6 @@ def ideal_preset(preset: SensorPreset) -> SensorPreset:
                         factory_calibration=preset.factory_calibration, gyro=zero, accel=zero,
                         dropped_per_h=0.0, temperature=preset.temperature, gnss=gnss,
                         boresight_rpy=preset.boresight_rpy, lever_imu_to_ant_b=preset.lever_imu_to_ant_b,
-                        file=preset.file)
+                        file=preset.file, lever_imu_to_vehicle_ref_b=preset.lever_imu_to_vehicle_ref_b,
+                        odometer=None if preset.odometer is None else
+                        dict(preset.odometer, residual_scale=(0.0, 0.0), sd_mps=0.0, quantum_mps=0.0))

@@ -17,6 +17,8 @@ every injected error is recorded in ``meta.true_sensor_errors``:
     Multipath outliers (time, NED error), outage windows, GNSS sigmas, the temperature law.
 ``gm_history``, ``manoeuvres``
     The Gauss-Markov biases at 1 Hz; the planner's manoeuvre log (the truth of the drive's story).
+``odometer``
+    With ``odometer=True``: the wheel-speed sensor's scale-factor error, noise, quantum and rate.
 
 Tables (index ``t_s`` from the start of the drive; epoch ``t0_ns`` 2026-06-01T08:00:00 GPST, ns since the GPS epoch):
 
@@ -34,6 +36,14 @@ Tables (index ``t_s`` from the start of the drive; epoch ``t0_ns`` 2026-06-01T08
     survives file formats that keep only the standard truth columns.
 ``temperature``
     ``temp_c`` at 1 Hz from ``t = 0``.
+``odometer`` (``odometer=True`` and a preset with an ``odometer`` section)
+    ``speed_mps``, ``sd_mps`` at ``k / rate_hz``: the wheel speed of the reference point.
+
+The vehicle: every profile but ``walk`` (a ``pedestrian``, :data:`bins500_graph.sim.profiles.PROFILE_VEHICLE`) is a land vehicle
+(``installation.vehicle = "land"``) whose reference point, the rear-axle centre on the road, moves along
+the vehicle's x axis; the IMU origin sits at the preset's ``lever_imu_to_vehicle_ref_m`` from it (exact
+kinematics, :mod:`bins500_graph.sim.kinematics`), recorded as ``installation.lever_imu_to_vehicle_ref_b``.
+A pedestrian has no reference point (``None``; the IMU origin moves along the path).
 
 ``--ideal`` turns every sensor and GNSS error off: raw == true increments, GNSS exact at the antenna,
 no outliers, no outages, and the factory-calibration snapshot is the identity, so a prefilter is a
@@ -73,7 +83,7 @@ from bins500_graph.io.mcap import read_info, write_recording
 
 log = logging.getLogger(__name__)
 
-GENERATOR_VERSION = "sim-3"  # bump when the same inputs would give different arrays
+GENERATOR_VERSION = "sim-4"  # bump when the same inputs would give different arrays
 DEFAULT_ORIGIN_LLA_DEG = (55.98, 37.18, 200.0)  # Zelenograd, where the paper's unit was built
 # 2026-06-01T08:00:00 GPST, counted in ns from the GPS epoch 1980-01-06 (the package convention)
 _GPS_EPOCH = _dt.datetime(1980, 1, 6, tzinfo=_dt.timezone.utc)
@@ -81,7 +91,8 @@ T0_NS = int((_dt.datetime(2026, 6, 1, 8, 0, 0, tzinfo=_dt.timezone.utc) - _GPS_E
 GM_COLUMNS = ("gyro_gm_x", "gyro_gm_y", "gyro_gm_z", "accel_gm_x", "accel_gm_y", "accel_gm_z")
 TRUTH_SIM_COLUMNS = TRUTH_COLUMNS + GM_COLUMNS
 # independent random streams (SeedSequence children), by name
-_STREAMS = ("residual", "temperature", "gyro_gm", "accel_gm", "gyro_white", "accel_white", "faults", "gnss")
+_STREAMS = ("residual", "temperature", "gyro_gm", "accel_gm", "gyro_white", "accel_white", "faults", "gnss",
+            "odometer")
 
 
 def _streams(seed: int) -> dict[str, np.random.Generator]:
@@ -121,7 +132,7 @@ def simulate(profile: str = "demo", *, duration_s: float | None = None, align_s:
              imu_rate_hz: float = 1000.0, gnss_rate_hz: float = 1.0,
              origin_lla_deg: tuple[float, float, float] | None = None, seed: int = 0,
              ideal: bool = False, sensor: str = "bins500", truth_rate_hz: float = 100.0,
-             unit_seed: int | None = None) -> Recording:
+             unit_seed: int | None = None, odometer: bool = False) -> Recording:
     """Simulate a drive (see the module docstring for what the recording holds).
 
     Parameters
@@ -132,7 +143,9 @@ def simulate(profile: str = "demo", *, duration_s: float | None = None, align_s:
     imu_rate_hz, gnss_rate_hz, truth_rate_hz : float
         Rates of the IMU samples, GNSS fixes and truth rows [Hz].
     origin_lla_deg : (3,) tuple, optional
-        Start point (lat [deg], lon [deg], ellipsoidal h [m]); default Zelenograd.
+        Start point of the vehicle's reference point (lat [deg], lon [deg], ellipsoidal h [m]); default
+        Zelenograd.  The IMU origin starts ``lever_imu_to_vehicle_ref_b`` from it (the alignment metadata
+        holds the IMU's start point).
     seed : int
         Manoeuvres, residual calibration, noise, faults and GNSS errors all follow from it.
     ideal : bool
@@ -143,6 +156,8 @@ def simulate(profile: str = "demo", *, duration_s: float | None = None, align_s:
         Draws the unit's residual calibration from this seed instead of ``seed``: drives with the
         same ``unit_seed`` and different ``seed`` are the same unit (same true calibration) with
         new manoeuvres, noise, temperature ripple and GNSS errors.  ``None`` (default): ``seed``.
+    odometer : bool
+        Also simulate the preset's wheel-speed sensor (the ``odometer`` table); ``--ideal``: exact speed.
 
     Returns
     -------
@@ -171,8 +186,12 @@ def simulate(profile: str = "demo", *, duration_s: float | None = None, align_s:
 
     R_vb = rpy_to_R(*preset.boresight_rpy)
     lever_b = preset.lever_imu_to_ant_b.copy()
+    vehicle = _profiles.PROFILE_VEHICLE.get(profile, "land")
+    ref_b = preset.lever_imu_to_vehicle_ref_b if vehicle == "land" else None
+    if ref_b is None:
+        ref_b = np.zeros(3)  # the IMU origin is the reference point
     traj = Trajectory.from_profile(prof, lat0=origin[0] * DEG_TO_RAD, lon0=origin[1] * DEG_TO_RAD, h0=origin[2],
-                                   R_vb=R_vb)
+                                   R_vb=R_vb, imu_offset_v=-(R_vb @ ref_b))
 
     # ---- ideal IMU on the sample grid
     n_imu = int(round(prof.duration_s * imu_rate))
@@ -247,6 +266,18 @@ def simulate(profile: str = "demo", *, duration_s: float | None = None, align_s:
         truth_cols[f"accel_gm_{axis}"] = gm_accel[k_cover, j]
     truth = make_table(t_truth, truth_cols, T0_NS)
 
+    # ---- wheel speed of the reference point (it moves along the vehicle's x axis: the profile's speed)
+    odo_table, odo_truth = None, None
+    if odometer:
+        if preset.odometer is None:
+            raise Bins500Error(f"sensor preset {preset.name!r} has no odometer section")
+        rate = float(preset.odometer["rate_hz"])
+        t_odo = np.arange(0, int(np.floor(prof.duration_s * rate + 1e-9)) + 1, dtype=np.float64) / rate
+        _, _, speed_true = prof.accel.evaluate(t_odo)
+        speed_meas, odo_truth = _sensors.odometer_output(speed_true, preset, rngs["odometer"])
+        odo_table = make_table(t_odo, {"speed_mps": speed_meas,
+                                       "sd_mps": np.full(len(t_odo), max(preset.odometer["sd_mps"], 1e-3))}, T0_NS)
+
     # ---- temperature table at 1 Hz
     t_temp = np.arange(0, int(np.floor(prof.duration_s + 1e-9)) + 1, dtype=np.float64)
     temp_table = make_table(t_temp, {"temp_c": temperature.temp_c(t_temp)}, T0_NS)
@@ -271,6 +302,8 @@ def simulate(profile: str = "demo", *, duration_s: float | None = None, align_s:
         "gm_history": _gm_history(prof.duration_s, imu_rate, n_imu, gm_gyro, gm_accel),
         "ideal": bool(ideal),
     }
+    if odo_truth is not None:
+        true_errors["odometer"] = odo_truth
     source = {
         "kind": "simulated", "generator": "bins500_graph.sim", "generator_version": GENERATOR_VERSION,
         "software": f"bins500-graph {__version__}", "profile": profile, "seed": int(seed), "ideal": bool(ideal),
@@ -284,17 +317,18 @@ def simulate(profile: str = "demo", *, duration_s: float | None = None, align_s:
         source=source,
         sensor=SensorMeta(model=model, serial=factory.unit_serial, imu_rate_hz=imu_rate, output="increments",
                           gnss_receiver=preset.gnss_receiver, preset=preset.name),
-        installation=InstallationMeta(R_vb=R_vb, lever_imu_to_ant_b=lever_b,
-                                      vehicle=_profiles.PROFILE_VEHICLE.get(profile, "land")),
+        installation=InstallationMeta(R_vb=R_vb, lever_imu_to_ant_b=lever_b, vehicle=vehicle,
+                                      lever_imu_to_vehicle_ref_b=None if vehicle != "land" else ref_b.copy()),
         factory_calibration=calibration_to_dict(factory),
         true_sensor_errors=true_errors,
+        # the alignment point is the IMU origin's (the reference point starts at the origin)
         alignment={"coarse_s": _profiles.coarse_alignment_s(align), "fine_s": align,
-                   "lat_deg": origin[0], "lon_deg": origin[1], "h_m": origin[2],
-                   "heading_deg": float(ev0["heading"][0] * RAD_TO_DEG)},
+                   "lat_deg": float(ev0["lat"][0] * RAD_TO_DEG), "lon_deg": float(ev0["lon"][0] * RAD_TO_DEG),
+                   "h_m": float(ev0["h"][0]), "heading_deg": float(ev0["heading"][0] * RAD_TO_DEG)},
         gnss_rate_hz=gnss_rate, t0_ns=T0_NS, time_system="gps", height_reference="ellipsoid")
     log.info("simulated %s (%.0f s, %d IMU samples, %d fixes) in %.1f s", profile, prof.duration_s, n_imu,
              len(t_fix), time.perf_counter() - started)
-    return Recording(imu=imu, gnss=gnss, meta=meta, truth=truth, temperature=temp_table)
+    return Recording(imu=imu, gnss=gnss, meta=meta, truth=truth, temperature=temp_table, odometer=odo_table)
 
 
 def _gm_history(duration_s: float, imu_rate: float, n_imu: int, gm_gyro: np.ndarray,

@@ -54,3 +54,10 @@ gnss:
 installation:
   boresight_rpy_deg: [0.5, -0.3, 1.0]      # IMU-to-vehicle mounting R_vb = Rz Ry Rx of these
   lever_imu_to_ant_m: [0.5, 0.2, -1.2]     # antenna phase centre from the IMU origin, IMU axes
+  lever_imu_to_vehicle_ref_m: [-1.3, 0.0, 0.6]   # the car's reference point (rear-axle centre on the road)
+                                           # from the IMU origin, IMU axes: the IMU rides 1.3 m ahead of it
+odometer:                                  # wheel speed of the reference point (simulate(odometer=True))
+  rate_hz: 10.0
+  residual_scale_ppm: [2000.0, 10000.0]    # tyre-radius error 0.2-1 %, random sign per seed
+  sd_mps: 0.02                             # white noise
+  quantum_mps: 0.01                        # speed resolution

@@ -52,3 +52,9 @@ gnss:
 installation:
   boresight_rpy_deg: [0.5, -0.3, 1.0]
   lever_imu_to_ant_m: [0.5, 0.2, -1.2]
+  lever_imu_to_vehicle_ref_m: [-1.3, 0.0, 0.6]
+odometer:
+  rate_hz: 10.0
+  residual_scale_ppm: [2000.0, 10000.0]
+  sd_mps: 0.02
+  quantum_mps: 0.01
