@@ -40,12 +40,12 @@ def test_every_model_has_every_member_and_measurement_kind(name):
 @pytest.mark.parametrize("name", sorted(ERROR_MODELS))
 def test_unknown_measurement_kind_is_refused_by_name(name):
     @dataclasses.dataclass(frozen=True)
-    class Odometer:
-        kind = "odometer"
-        speed_mps: float
+    class Barometer:
+        kind = "barometer"
+        height_m: float
 
-    with pytest.raises(Bins500Error, match=f"'{name}' has no measurement 'odometer'"):
-        _model(name).measure(Odometer(3.0))
+    with pytest.raises(Bins500Error, match=f"'{name}' has no measurement 'barometer'"):
+        _model(name).measure(Barometer(3.0))
 
 
 @pytest.mark.parametrize("name", sorted(ERROR_MODELS))

@@ -111,7 +111,8 @@ def merge_flags(flags: pd.DataFrame, gap_s: float = MERGE_GAP_S) -> pd.DataFrame
 
 def build_flags(*, t_end_s: float, dt_nom_s: float, prefilter_faults: Any = None, repairs: Any = None,
                 innovations: pd.DataFrame | None = None, monitor_events: Any = None, monitor_span_s: float = 0.0,
-                clock_windows: Any = None, events: Any = None, recovery_updates: int = RECOVERY_UPDATES,
+                clock_windows: Any = None, events: Any = None, standstills: Any = None,
+                recovery_updates: int = RECOVERY_UPDATES,
                 merge_gap_s: float = MERGE_GAP_S, degraded_pad_s: float | None = None) -> pd.DataFrame:
     """The flag table of one run (vectorised; a few rows per fault event).
 
@@ -134,6 +135,8 @@ def build_flags(*, t_end_s: float, dt_nom_s: float, prefilter_faults: Any = None
     events : list of dict, optional
         Rows the run decided itself (keys :data:`FLAG_COLUMNS`: the forward filter's re-initialisations and
         input repairs, source ``filter``); a ``degraded`` one lasts at least until the GNSS updates recover.
+    standstills : (k, 2) array, optional  standstills the run used (``start, end`` [s]): ``prefilter``
+        ``standstill`` notes (the detector of :mod:`bins500_graph.prefilter.standstill`)
     degraded_pad_s : float, optional
         Instead of the recovery of the GNSS updates (a forward filter's), widen degraded prefilter
         segments by this much on both sides (a two-sided smoother spreads a fault both ways).
@@ -207,6 +210,11 @@ def build_flags(*, t_end_s: float, dt_nom_s: float, prefilter_faults: Any = None
             t1 = _extend_to_recovery(t1, (ev["severity"] == "degraded").to_numpy(), rec_t, rec_end, t_end_s)
         parts.append(flag_frame(ev["t_start_s"], t1, ev["source"], ev["kind"], ev["severity"], ev["count"],
                                 ev["detail"]))
+    if standstills is not None and len(standstills):
+        ss = np.asarray(standstills, float).reshape(-1, 2)
+        detail = [f"standstill {b - a:.1f} s: zero-velocity and zero-angular-rate updates" for a, b in ss]
+        parts.append(flag_frame(ss[:, 0], ss[:, 1], ["prefilter"] * len(ss), ["standstill"] * len(ss),
+                                 ["note"] * len(ss), np.ones(len(ss)), detail))
     if not parts:
         return empty_flags()
     return merge_flags(pd.concat(parts, ignore_index=True), merge_gap_s)

@@ -32,8 +32,8 @@ from bins500_graph.base.units import (ARCSEC_TO_RAD, DEG_RTH_TO_RAD_RTS, DEG_TO_
 from bins500_graph.config.load import validate_config
 from bins500_graph.config.strapdown import StrapdownSettings
 
-__all__ = ["AlignmentSettings", "DriftModel", "FilterSettings", "GnssSettings", "InitTruthSettings", "PriorSettings",
-           "RobustSettings", "filter_section"]
+__all__ = ["AlignmentSettings", "DriftModel", "FilterSettings", "GnssSettings", "InitTruthSettings", "NhcSettings",
+           "OdometerSettings", "PriorSettings", "RobustSettings", "StandstillSettings", "filter_section", "switch"]
 
 SECTION = "filter"
 PER_H_TO_PER_S = 1.0 / 3600.0  # [1/h] -> [1/s]
@@ -228,6 +228,83 @@ class RobustSettings:
                    nonfinite_reset=bool(r["nonfinite_reset"]))
 
 
+def switch(value: Any) -> str:
+    """An ``enabled: auto | true | false`` key as ``"auto"``, ``"on"`` or ``"off"``."""
+    if value is True:
+        return "on"
+    if value is False:
+        return "off"
+    return "auto"
+
+
+@dataclass(frozen=True)
+class NhcSettings:
+    """``filter.nhc``: the non-holonomic constraint of land vehicles, SI (``docs/land-vehicle-aiding.md``)."""
+
+    enabled: str  # "auto" (where the recording's vehicle is land), "on", "off"
+    rate_hz: float  # updates per second [Hz]
+    sd_lateral_mps: float
+    sd_vertical_mps: float
+    unknown_ref_lever_m: float  # reference point unknown: sigma widened by |omega x| this lever [m]
+    min_speed_mps: float
+    min_distance_m: float
+    max_yaw_rate_rps: float  # [rad/s]
+    max_lateral_accel_mps2: float
+    reject_reversing: bool
+    mount_states: bool  # residual mounting pitch and heading as states
+    mount_sd_rad: float  # their prior sigma [rad]
+    mount_diffusion_rad_per_rts: float  # their random walk [rad/sqrt(s)]
+
+    @classmethod
+    def from_section(cls, n: Mapping[str, Any]) -> "NhcSettings":
+        return cls(enabled=switch(n["enabled"]), rate_hz=float(n["rate_hz"]), sd_lateral_mps=float(n["sd_lateral_mps"]),
+                   sd_vertical_mps=float(n["sd_vertical_mps"]), unknown_ref_lever_m=float(n["unknown_ref_lever_m"]),
+                   min_speed_mps=float(n["min_speed_mps"]), min_distance_m=float(n["min_distance_m"]),
+                   max_yaw_rate_rps=n["max_yaw_rate_dps"] * DEG_TO_RAD,
+                   max_lateral_accel_mps2=float(n["max_lateral_accel_mps2"]),
+                   reject_reversing=bool(n["reject_reversing"]), mount_states=bool(n["mount_states"]),
+                   mount_sd_rad=n["mount_sd_deg"] * DEG_TO_RAD,
+                   mount_diffusion_rad_per_rts=n["mount_diffusion_deg_per_rth"] * DEG_TO_RAD * RTH_TO_RTS)
+
+
+@dataclass(frozen=True)
+class OdometerSettings:
+    """``filter.odometer``: the wheel-speed measurement, SI."""
+
+    enabled: str  # "auto" (where the recording has an odometer table), "on", "off"
+    rate_hz: float  # at most this many updates per second [Hz]
+    sd_mps: float  # sigma where the table gives none
+    sd_floor_mps: float
+    scale_state: bool  # the odometer scale-factor error as a state
+    scale_sd: float  # its prior sigma (dimensionless)
+    scale_diffusion_per_rts: float  # its random walk [1/sqrt(s)]
+
+    @classmethod
+    def from_section(cls, o: Mapping[str, Any]) -> "OdometerSettings":
+        return cls(enabled=switch(o["enabled"]), rate_hz=float(o["rate_hz"]), sd_mps=float(o["sd_mps"]),
+                   sd_floor_mps=float(o["sd_floor_mps"]), scale_state=bool(o["scale_state"]),
+                   scale_sd=o["scale_sd_ppm"] * PPM_TO_UNIT,
+                   scale_diffusion_per_rts=o["scale_diffusion_ppm_per_rth"] * PPM_TO_UNIT * RTH_TO_RTS)
+
+
+@dataclass(frozen=True)
+class StandstillSettings:
+    """``filter.standstill``: zero-velocity and zero-angular-rate updates at the detected standstills, SI."""
+
+    enabled: bool
+    rate_hz: float  # updates per second of standstill [Hz]
+    zupt_sd_mps: float
+    zaru: bool
+    zaru_sd_floor_rps: float  # [rad/s]
+    max_speed_mps: float  # the filter faster than this (and 3 sigma): no update
+
+    @classmethod
+    def from_section(cls, z: Mapping[str, Any]) -> "StandstillSettings":
+        return cls(enabled=bool(z["enabled"]), rate_hz=float(z["rate_hz"]), zupt_sd_mps=float(z["zupt_sd_mps"]),
+                   zaru=bool(z["zaru"]), zaru_sd_floor_rps=z["zaru_sd_floor_dph"] * DPH_TO_RPS,
+                   max_speed_mps=float(z["max_speed_mps"]))
+
+
 @dataclass(frozen=True)
 class FilterSettings:
     """The ``filter`` section (and ``strapdown.method``) in SI, built once by :meth:`from_config`."""
@@ -243,6 +320,9 @@ class FilterSettings:
     gnss: GnssSettings
     robust: RobustSettings
     strapdown_method: str  # strapdown.method (config.strapdown.StrapdownSettings): rate, two_sample, high_order
+    nhc: NhcSettings
+    odometer: OdometerSettings
+    standstill: StandstillSettings
 
     @classmethod
     def from_config(cls, config: Mapping[str, Any] | None) -> "FilterSettings":
@@ -257,4 +337,6 @@ class FilterSettings:
                    prior=PriorSettings.from_section(f["prior"]),
                    init_truth=InitTruthSettings.from_section(f["init_truth"]),
                    gnss=GnssSettings.from_section(f["gnss"]), robust=RobustSettings.from_section(f["robust"]),
-                   strapdown_method=StrapdownSettings.from_config(config).method)
+                   strapdown_method=StrapdownSettings.from_config(config).method,
+                   nhc=NhcSettings.from_section(f["nhc"]), odometer=OdometerSettings.from_section(f["odometer"]),
+                   standstill=StandstillSettings.from_section(f["standstill"]))

@@ -23,7 +23,8 @@ A defaults file may carry one reserved mapping ``_schema`` that refines the rule
       imu_rate_hz: {type: float, nullable: true, min: 0.0}   # default null: says what else is valid
       outage_lengths_s: {length: any}                        # a list of any length
 
-(``type``: float, int, str, bool, list, mapping; ``nullable``; ``choices``; ``min``/``max``;
+(``type``: float, int, str, bool, list, mapping, or ``switch``: a string or a boolean, for keys such as
+``enabled: auto`` whose ``choices`` are ``[auto, true, false]``; ``nullable``; ``choices``; ``min``/``max``;
 ``length: any``).  A ``null`` default without a ``_schema`` entry accepts ``null`` or any finite
 scalar.  The ``_schema`` mapping is not part of the loaded configuration.
 
@@ -59,7 +60,7 @@ from bins500_graph.base.files import atomic_write_text
 CONFIG_DATA_DIR = Path(__file__).resolve().parents[1] / "data" / "config"
 PROVENANCE_KEY = "provenance"
 SCHEMA_KEY = "_schema"
-_TYPES = {"float": float, "int": int, "str": str, "bool": bool, "list": list, "mapping": dict}
+_TYPES = {"float": float, "int": int, "str": str, "bool": bool, "list": list, "mapping": dict, "switch": (str, bool)}
 _SCHEMA_FIELDS = ("type", "nullable", "choices", "min", "max", "length")
 _CLI = "command line"
 
@@ -251,6 +252,10 @@ def _validate_value(value: Any, default: Any, rule: Mapping, dotted: str, source
         if got not in ("float", "int", "str", "bool"):
             raise Bins500Error(f"{dotted}: expected a scalar or null, got {got}", source)
         out = _check_scalar(value, "float", dotted, source) if got in ("float", "int") else value
+    elif expected == "switch":  # a string or a boolean (``enabled: auto | true | false``)
+        if _type_name(value) not in ("str", "bool"):
+            raise Bins500Error(f"{dotted}: expected a string or a boolean, got {_type_name(value)} {value!r}", source)
+        out = value
     elif expected == "mapping":
         if not isinstance(value, Mapping):
             raise Bins500Error(f"{dotted}: expected a mapping, got {_type_name(value)}", source)

@@ -11,9 +11,10 @@ from __future__ import annotations
 from dataclasses import dataclass, fields
 from typing import Any, Mapping
 
+from bins500_graph.config.filter import FilterSettings
 from bins500_graph.config.load import validate_config
 
-__all__ = ["PrefilterSettings"]
+__all__ = ["PrefilterSettings", "StandstillDetectorSettings"]
 
 SECTION = "prefilter"
 
@@ -75,3 +76,52 @@ class PrefilterSettings:
     def from_config(cls, config: Mapping[str, Any] | None = None) -> "PrefilterSettings":
         """From a configuration (``{section: {key: value}}``; its ``prefilter`` section, defaults where absent)."""
         return cls.from_section((config or {}).get(SECTION))
+
+
+@dataclass(frozen=True)
+class StandstillDetectorSettings:
+    """The standstill detector (``prefilter.standstill``, :mod:`bins500_graph.prefilter.standstill`), SI, with
+    the noise model it takes its thresholds from (the ``filter`` section's ``noise`` and ``prior``).
+
+    Attributes
+    ----------
+    enabled : bool
+    window_s : float  detector window [s]
+    stationary_quantile : float  a window at rest passes with this probability
+    min_duration_s, trim_s : float  shortest standstill; trimmed from both ends [s]
+    noise_scale : float  multiplies the per-sample sigmas of the noise model
+    reference_min_s : float  an initial standstill this long gives the gravity and gyro references [s]
+    odometer_max_speed_mps : float  where an odometer is recorded: faster is moving [m/s]
+    gyro_arw_rad_rts, accel_vrw_mps_rts : float  white-noise densities of the noise model
+    gyro_bias_sd_rps, accel_bias_sd_mps2, accel_scale_sd : float  residual-error priors (the references'
+        uncertainty without an initial standstill)
+    """
+
+    enabled: bool = True
+    window_s: float = 0.5
+    stationary_quantile: float = 0.999
+    min_duration_s: float = 2.0
+    trim_s: float = 0.25
+    noise_scale: float = 1.0
+    reference_min_s: float = 1.0
+    odometer_max_speed_mps: float = 0.05
+    gyro_arw_rad_rts: float = 0.0
+    accel_vrw_mps_rts: float = 0.0
+    gyro_bias_sd_rps: float = 0.0
+    accel_bias_sd_mps2: float = 0.0
+    accel_scale_sd: float = 0.0
+
+    @classmethod
+    def from_config(cls, config: Mapping[str, Any] | None = None) -> "StandstillDetectorSettings":
+        """From a configuration: ``prefilter.standstill`` and the filter's noise and prior."""
+        section = validate_config({SECTION: dict((config or {}).get(SECTION) or {})},
+                                  "prefilter configuration")[SECTION]["standstill"]
+        fs = FilterSettings.from_config(config)
+        return cls(enabled=bool(section["enabled"]), window_s=float(section["window_s"]),
+                   stationary_quantile=float(section["stationary_quantile"]),
+                   min_duration_s=float(section["min_duration_s"]), trim_s=float(section["trim_s"]),
+                   noise_scale=float(section["noise_scale"]), reference_min_s=float(section["reference_min_s"]),
+                   odometer_max_speed_mps=float(section["odometer_max_speed_mps"]),
+                   gyro_arw_rad_rts=fs.drift.gyro_arw_rad_rts, accel_vrw_mps_rts=fs.drift.accel_vrw_mps_rts,
+                   gyro_bias_sd_rps=fs.prior.gyro_bias_sd_rps, accel_bias_sd_mps2=fs.prior.accel_bias_sd_mps2,
+                   accel_scale_sd=fs.prior.accel_scale_sd)

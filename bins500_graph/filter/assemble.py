@@ -15,7 +15,7 @@ import pandas as pd
 from bins500_graph.base.flags import build_flags, flag_counts
 from bins500_graph.base.tables import Recording
 from bins500_graph.base.transform import R_to_rpy, quat_to_R
-from bins500_graph.base.units import MPS2_TO_MG, RAD_TO_ARCSEC, RPS_TO_DPH, UNIT_TO_PPM
+from bins500_graph.base.units import MPS2_TO_MG, RAD_TO_ARCSEC, RAD_TO_DEG, RPS_TO_DPH, UNIT_TO_PPM
 from bins500_graph.filter.clock import clock_offset_diagnostic
 from bins500_graph.filter.ekf import ConsistencyMonitor
 from bins500_graph.filter.protocol import ErrorModel
@@ -71,6 +71,8 @@ def mode_at(mode_df: pd.DataFrame, t_s: np.ndarray) -> np.ndarray:
 
 def human_name(name: str) -> tuple[str, float]:
     """Flat human-unit name and the SI -> human factor of a compensation component."""
+    if name.startswith("mount"):
+        return name + "_deg", RAD_TO_DEG
     if name.startswith("gyro_bias"):
         return name + "_dph", RPS_TO_DPH
     if name.startswith("accel_bias"):
@@ -92,6 +94,10 @@ def state_of_comp(lay: StateLayout) -> dict[str, int]:
     for block, triad, names in (("mg", "gyro", lay.mg_names), ("ma", "accel", lay.ma_names)):
         for k, nm in enumerate(names):
             out[f"{triad}_misalign_{nm}"] = lay[block].start + k
+    if lay.has("mount"):
+        out["mount_pitch"], out["mount_yaw"] = lay["mount"].start, lay["mount"].start + 1
+    if lay.has("odo"):
+        out["odometer_scale"] = lay["odo"].start
     return out
 
 
@@ -131,8 +137,9 @@ class EpochLog:
 
 def assemble(model: ErrorModel, rec: Recording, clean: CleanImu, mode_df: pd.DataFrame, recorder: Recorder,
              epochs: EpochLog, info: dict, t_nav_start: float, monitor: ConsistencyMonitor,
-             clock_rows: list) -> ForwardResult:
-    """The :class:`ForwardResult` of a finished run of ``model`` (its outputs in the NED coordinates)."""
+             clock_rows: list, standstills: np.ndarray | None = None) -> ForwardResult:
+    """The :class:`ForwardResult` of a finished run of ``model`` (its outputs in the NED coordinates);
+    ``standstills`` (k, 2) [s]: the standstills the run used (``standstill`` notes in the flag table)."""
     lay, t = model.ned_layout, model.t
     n_out = model.n_out
     sd = model.out_sd[:n_out]
@@ -171,7 +178,7 @@ def assemble(model: ErrorModel, rec: Recording, clean: CleanImu, mode_df: pd.Dat
     flags = build_flags(t_end_s=float(t[-1]), dt_nom_s=float(dt_nom), prefilter_faults=clean.faults,
                         repairs=(rec.meta.source or {}).get("repairs"), innovations=innov,
                         monitor_events=monitor.events, monitor_span_s=g_dt / max(monitor.alpha, 1e-9),
-                        clock_windows=clock_windows, events=recorder.flags)
+                        clock_windows=clock_windows, events=recorder.flags, standstills=standstills)
     info["flags"] = flag_counts(flags)
     info.update({"t_nav_start_s": t_nav_start,
                  "update_counts": {f"{k}:{s}": int(v) for (k, s), v in counts.items()},

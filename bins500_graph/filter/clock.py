@@ -55,8 +55,14 @@ class ClockSensitivity:
         self.t_prev = t_s
 
     def update(self, P_prior, H, R, outcome, u, t_s, z, S_diag) -> None:
-        """Record one update's innovation ``z`` and sensitivity and apply the filter's gain to it."""
+        """Record one update's innovation ``z`` and sensitivity and apply the filter's gain to it; a
+        measurement that is not GNSS (``u`` None: no response to the GNSS time tags) is not recorded, but its
+        gain still acts on the state sensitivity (``sigma+ = sigma- - K H sigma-``)."""
         if u is None:
+            if outcome.dx is not None:
+                PHt = P_prior @ H.T
+                K = np.linalg.solve(H @ PHt + R * outcome.inflation, PHt.T).T
+                self.sig = self.sig - K @ (H @ self.sig)
             return
         u = np.asarray(u, float)
         s = H @ self.sig + np.stack([u, u * (t_s - self.t_ref)], axis=1)  # (m, 2)

@@ -4,10 +4,13 @@
    IMU (:func:`~bins500_graph.prefilter.stage.clean_imu`), the GNSS inputs, the sensor prior;
 2. initialisation (:func:`bins500_graph.filter.initialise.initialise`): from truth, static coarse and
    fine alignment (with the heading re-initialisation where the model has it), or in motion;
-3. navigation: at each GNSS epoch the model runs to the last IMU sample before it, across the IMU
-   gaps on the way (:class:`~bins500_graph.filter.gaps.GapCrossing`), and takes the position (lever
-   arm) and velocity (lever arm x angular rate) updates (:func:`~bins500_graph.filter.update.update`),
-   the clock diagnostic (:mod:`~bins500_graph.filter.clock`) following along; then on to the end;
+3. navigation: one schedule of epochs (:mod:`bins500_graph.filter.aiding`): at each GNSS epoch the
+   model runs to the last IMU sample before it, across the IMU gaps on the way
+   (:class:`~bins500_graph.filter.gaps.GapCrossing`), and takes the position (lever arm) and velocity
+   (lever arm x angular rate) updates (:func:`~bins500_graph.filter.update.update`), the clock
+   diagnostic (:mod:`~bins500_graph.filter.clock`) following along; at each aiding epoch between and
+   through GNSS outages the land-vehicle updates (non-holonomic constraint, odometer, zero velocity and
+   angular rate at standstills, :class:`~bins500_graph.filter.aiding.LandAiding`); then on to the end;
 4. the mode table and the result (:mod:`bins500_graph.filter.assemble`).
 
 The error models are plug-ins behind :mod:`bins500_graph.filter.protocol`, registered in
@@ -35,6 +38,7 @@ from bins500_graph.base.tables import Recording
 from bins500_graph.calibration.file import calibration_for
 from bins500_graph.calibration.model import Calibration
 from bins500_graph.config.filter import FilterSettings
+from bins500_graph.filter.aiding import KIND_GNSS, LandAiding
 from bins500_graph.filter.assemble import EpochLog, assemble, navigation_modes
 from bins500_graph.filter.clock import ClockSensitivity
 from bins500_graph.filter.ekf import ConsistencyMonitor, RobustUpdater
@@ -73,7 +77,8 @@ def run(rec: Recording, config: Mapping[str, Any] | None, calibration: Calibrati
     imu, pre_info = imu_for_run(rec, cal, config, imu)
     clock_pre = time.perf_counter()
     t, dt, dth, dv = imu_arrays(imu)
-    model: ErrorModel = cls.for_run(st, t, dt, dth, dv)
+    land = LandAiding(rec, st, imu)
+    model: ErrorModel = cls.for_run(st, t, dt, dth, dv, land.blocks)
     info: dict[str, Any] = {"model": model.name, "state_set": model.layout.name, "n_states": model.n,
                             "state_labels": list(model.layout.labels), "strapdown_method": st.strapdown_method,
                             "calibration_serial": cal.unit_serial, **pre_info,
@@ -82,7 +87,8 @@ def run(rec: Recording, config: Mapping[str, Any] | None, calibration: Calibrati
     ctx = RunContext(rec=rec, settings=st, gnss=gnss_inputs(rec.gnss, gnss_mask, st.gnss),
                      lever_b=np.asarray(installation.lever_imu_to_ant_b, float),
                      R_vb=np.asarray(installation.R_vb, float),
-                     sensor_sd=sensor_prior_sd(model.ned_layout, st.prior, cal), t_start=float(t[0] - dt[0]),
+                     sensor_sd=sensor_prior_sd(model.ned_layout, st.prior, cal, st.nhc.mount_sd_rad,
+                                               st.odometer.scale_sd), t_start=float(t[0] - dt[0]),
                      recorder=Recorder(), info=info, imu=imu)
     robust = st.robust
     monitor = ConsistencyMonitor(robust.monitor_window, robust.monitor_threshold)
@@ -90,17 +96,19 @@ def run(rec: Recording, config: Mapping[str, Any] | None, calibration: Calibrati
     def aligner_for(m: ErrorModel) -> ErrorModel:
         if m.in_motion_alignment_by is None:
             return m
-        return model_class(m.in_motion_alignment_by).for_run(st, t, dt, dth, dv)
+        return model_class(m.in_motion_alignment_by).for_run(st, t, dt, dth, dv, land.blocks)
 
     t_nav_start, t_updates_from = initialise(model, ctx, init, aligner_for)
     updater = RobustUpdater(robust.gate_inflate_prob, robust.gate_reject_prob,
                             (model.sd0 * robust.sd_min_fraction) ** 2, model.variance_bounds(robust),
                             robust.max_consecutive_rejections)
-    epochs, used_times, clock = navigate(model, ctx, updater, monitor, t_nav_start, t_updates_from)
+    epochs, used_times, clock = navigate(model, ctx, updater, monitor, t_nav_start, t_updates_from, land)
     model.run_to(len(t))
     mode_df = navigation_modes(ctx.modes, t_nav_start, used_times, float(t[-1]), st.gnss.max_gap_s)
     clock_filter = time.perf_counter()
-    result = assemble(model, rec, imu, mode_df, ctx.recorder, epochs, info, t_nav_start, monitor, clock.rows)
+    info["land_aiding"] = land.info()
+    result = assemble(model, rec, imu, mode_df, ctx.recorder, epochs, info, t_nav_start, monitor, clock.rows,
+                      land.used_standstills())
     check_finite(result.trajectory, t_nav_start)
     if model.layout.labels != model.ned_layout.labels:
         result.info["state_labels_phi_equivalent"] = list(model.ned_layout.labels)
@@ -110,10 +118,13 @@ def run(rec: Recording, config: Mapping[str, Any] | None, calibration: Calibrati
 
 
 def navigate(model: ErrorModel, ctx: RunContext, updater: RobustUpdater, monitor: ConsistencyMonitor,
-             t_nav_start: float, t_updates_from: float) -> tuple[EpochLog, list[float], ClockSensitivity]:
-    """The GNSS epochs after ``t_updates_from``: IMU gaps, propagation, position and velocity updates.
+             t_nav_start: float, t_updates_from: float,
+             land: LandAiding | None = None) -> tuple[EpochLog, list[float], ClockSensitivity]:
+    """The epochs after ``t_updates_from`` (:meth:`LandAiding.schedule`): IMU gaps, propagation, the GNSS
+    position and velocity updates at the GNSS epochs, the land-vehicle updates at the aiding epochs.
 
-    Returns the epoch log, the times of the epochs whose update was used and the clock diagnostic."""
+    Returns the epoch log (GNSS epochs), the times of the GNSS epochs whose update was used and the clock
+    diagnostic."""
     t, g, st = model.t, ctx.gnss, ctx.settings
     gs = st.gnss
     epochs, used_times = EpochLog(), []
@@ -122,9 +133,24 @@ def navigate(model: ErrorModel, ctx: RunContext, updater: RobustUpdater, monitor
     clock = ClockSensitivity(model.n, t_nav_start)
     gaps = GapCrossing(ctx.imu.gaps(), model.k, ctx.info)
     protection = Protection(model, ctx, updater, clock)  # non-finite state, lock-out of the aiding
-    for gi in nav_idx:
-        tg = g.t_s[gi]
+    # (a non-finite state after an aiding update is caught at the next GNSS epoch's propagation check)
+    sched = land.schedule(g.t_s, nav_idx, t_updates_from, float(t[-1])) if land is not None else None
+    kinds = sched.kind if sched is not None else np.zeros(len(nav_idx), np.int64)
+    indices = sched.index if sched is not None else nav_idx
+    times = sched.t_s if sched is not None else g.t_s[nav_idx]
+    for kind, gi, tg in zip(kinds, indices, times):
         i1 = int(np.searchsorted(t, tg, side="right"))
+        if kind != KIND_GNSS:  # an aiding epoch at the sample a previous epoch reached is still taken
+            if i1 < model.k or i1 == 0:
+                continue
+            if i1 > model.k:
+                gaps.cross_before(model, i1)
+                model.run_to(i1)
+            if model.k >= len(t) and tg > t[-1]:
+                break
+            clock.propagate(model.F, float(tg))
+            land.apply(int(kind), int(gi), model, updater, monitor, ctx.recorder, float(tg), use_robust, clock)
+            continue
         if i1 <= model.k:
             continue
         gaps.cross_before(model, i1)  # IMU gaps before this epoch: widen P across each

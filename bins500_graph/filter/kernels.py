@@ -110,3 +110,27 @@ def store_symmetric(P, Pn):
             s = 0.5 * (Pn[i, j] + Pn[j, i])
             P[i, j] = s
             P[j, i] = s
+
+
+@njit(cache=True)
+def mounted_R_vb(R_vb, pitch, yaw):
+    """``Exp([0, pitch, yaw]) R_vb`` (3, 3): the recorded IMU-to-vehicle rotation with the mounting correction
+    (rotation vector in vehicle axes, Rodrigues; :meth:`bins500_graph.filter.sensors.Compensation.R_vb`)."""
+    angle = np.sqrt(pitch * pitch + yaw * yaw)
+    K = np.zeros((3, 3))
+    K[0, 1], K[0, 2] = -yaw, pitch
+    K[1, 0], K[2, 0] = yaw, -pitch
+    if angle < 1e-12:
+        E = np.eye(3) + K
+    else:
+        E = np.eye(3) + np.sin(angle) / angle * K + (1.0 - np.cos(angle)) / (angle * angle) * (K @ K)
+    return E @ R_vb
+
+
+@njit(cache=True)
+def skew_into(S, v):
+    """``S <- [v x]`` (3, 3), in place."""
+    S[0, 0] = S[1, 1] = S[2, 2] = 0.0
+    S[0, 1], S[0, 2] = -v[2], v[1]
+    S[1, 0], S[1, 2] = v[2], -v[0]
+    S[2, 0], S[2, 1] = -v[1], v[0]

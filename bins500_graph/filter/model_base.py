@@ -70,7 +70,7 @@ class ModelBase:
         self.n = lay.size
         self.cov_every, self.out_every, self.method_id = run_cadence(st, dt)
         self.index = layout_index(lay)
-        self.drift = drift_vector(st.drift)
+        self.drift = drift_vector(st.drift, st.nhc.mount_diffusion_rad_per_rts, st.odometer.scale_diffusion_per_rts)
         self.Qc = np.zeros((self.n, self.n))
         self.F = np.zeros((self.n, self.n))
         self.P = np.zeros((self.n, self.n))
@@ -91,14 +91,16 @@ class ModelBase:
         self.sd0 = np.ones(self.n)
 
     @staticmethod
-    def layout_for(state_set: str) -> StateLayout:
-        """The model's error-state layout of a named state set."""
+    def layout_for(state_set: str, aiding: tuple[str, ...] = ()) -> StateLayout:
+        """The model's error-state layout of a named state set with the land-vehicle blocks ``aiding``."""
         raise NotImplementedError
 
     @classmethod
-    def for_run(cls, st: FilterSettings, t: np.ndarray, dt: np.ndarray, dth: np.ndarray, dv: np.ndarray):
-        """The model of ``st.state_set`` on the IMU samples of a run."""
-        return cls(st, cls.layout_for(st.state_set), t, dt, dth, dv)
+    def for_run(cls, st: FilterSettings, t: np.ndarray, dt: np.ndarray, dth: np.ndarray, dv: np.ndarray,
+                aiding: tuple[str, ...] = ()):
+        """The model of ``st.state_set`` (with the land-vehicle state blocks ``aiding``:
+        :data:`bins500_graph.filter.state.AIDING_BLOCKS`) on the IMU samples of a run."""
+        return cls(st, cls.layout_for(st.state_set, aiding), t, dt, dth, dv)
 
     # ---- propagation
     def propagate(self, i1: int, A_g: np.ndarray, A_a: np.ndarray) -> int:
@@ -123,6 +125,16 @@ class ModelBase:
         """Latest compensated angular rate (3,) [rad/s]."""
         k = max(self.k - 1, 0)
         return self.hist_dth[1] / self.dt[k]
+
+    def mean_rate_ib_b(self, n: int) -> tuple[np.ndarray, float]:
+        """Compensated angular rate (3,) [rad/s] averaged over the ``n`` samples before :attr:`k`, and their
+        time [s] (the compensation in force, ``(I + E_g)^-1 (sum dtheta / T - b_g)``)."""
+        k1 = self.k
+        k0 = max(k1 - max(int(n), 1), 0)
+        T = float(np.sum(self.dt[k0:k1]))
+        if T <= 0.0:
+            return np.zeros(3), 0.0
+        return np.linalg.solve(np.eye(3) + self.comp.E_g, np.sum(self.dth[k0:k1], axis=0) / T - self.comp.b_g), T
 
     # ---- measurements and feedback
     def measure(self, obs) -> Rows:

@@ -142,6 +142,43 @@ class EarthRate:
     noise_scale: float
 
 
+@dataclass(frozen=True)
+class NonHolonomic:
+    """The non-holonomic constraint of a land vehicle: the lateral and vertical velocities of the vehicle's
+    reference point vanish, ``[R_vb (R_bn v_n + omega_nb_b x l_b)]_y,z = 0``, through the mounting estimate
+    in force (``Compensation.R_vb`` of the recorded ``R_vb``) and the lever arm ``l_b``."""
+
+    kind: ClassVar[str] = "nhc"
+    R_vb: np.ndarray  # (3, 3) the recorded IMU-to-vehicle rotation
+    lever_b: np.ndarray  # (3,) IMU origin to the vehicle reference point, IMU axes [m]
+    omega_ib_b: np.ndarray  # (3,) compensated angular rate (a short window's mean) [rad/s]
+    sd_mps: np.ndarray  # (2,) lateral, vertical sigma [m/s]
+
+
+@dataclass(frozen=True)
+class OdometerSpeed:
+    """A wheel-speed sample: ``speed = (1 + k) [R_vb (R_bn v_n + omega_nb_b x l_b)]_x``, the forward speed of
+    the reference point with the odometer scale-factor error ``k`` (``Compensation.odo_scale`` plus the
+    ``odo`` state where the layout has it)."""
+
+    kind: ClassVar[str] = "odometer"
+    speed_mps: float  # measured, signed [m/s]
+    sd_mps: float
+    R_vb: np.ndarray  # (3, 3) the recorded IMU-to-vehicle rotation
+    lever_b: np.ndarray  # (3,) IMU origin to the vehicle reference point, IMU axes [m]
+    omega_ib_b: np.ndarray  # (3,) compensated angular rate [rad/s]
+
+
+@dataclass(frozen=True)
+class ZeroAngularRate:
+    """At a standstill the gyros measure the Earth rate and their bias: ``z = omega_ib_b - R_bn omega_ie_n``
+    (compensated, mean over the standstill interval) with sigma ``sd_rps`` per axis."""
+
+    kind: ClassVar[str] = "zaru"
+    omega_ib_b: np.ndarray  # (3,) compensated angular rate, the interval's mean [rad/s]
+    sd_rps: float
+
+
 # --------------------------------------------------------------------------------------------------
 # the protocol
 

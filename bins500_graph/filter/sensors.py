@@ -33,26 +33,34 @@ from numba import njit
 
 from bins500_graph.calibration.model import MISALIGN_PAIRS, Calibration
 from bins500_graph.config.filter import DriftModel, PriorSettings
+from bins500_graph.filter.kernels import mounted_R_vb
 from bins500_graph.filter.state import MISALIGN_NAMES, StateLayout
 from bins500_graph.base.units import ARCSEC_TO_RAD, DPH_TO_RPS, MG_TO_MPS2, PPM_TO_UNIT
 
 # indices into the integer `index` array the kernels take (see `layout_index`)
-IX_BG, IX_BA, IX_SG, IX_SA, IX_MG, IX_MA, IX_N = 0, 1, 2, 3, 4, 5, 6
+IX_BG, IX_BA, IX_SG, IX_SA, IX_MG, IX_MA, IX_N, IX_MOUNT, IX_ODO = 0, 1, 2, 3, 4, 5, 6, 7, 8
 # indices into the float drift vector the kernels take (see `drift_vector`)
-MD_BETA_G, MD_BETA_A, MD_Q_BG, MD_Q_BA, MD_Q_ARW, MD_Q_VRW, MD_Q_SG, MD_Q_SA, MD_Q_MG, MD_Q_MA = range(10)
-MODEL_SIZE = 10
+(MD_BETA_G, MD_BETA_A, MD_Q_BG, MD_Q_BA, MD_Q_ARW, MD_Q_VRW, MD_Q_SG, MD_Q_SA, MD_Q_MG, MD_Q_MA, MD_Q_MOUNT,
+ MD_Q_ODO) = range(12)
+MODEL_SIZE = 12
 
 
 def layout_index(lay: StateLayout) -> np.ndarray:
-    """Integer index array ``[bg, ba, sg, sa, mg, ma, n]`` (-1 for absent blocks) for the kernels."""
+    """Integer index array ``[bg, ba, sg, sa, mg, ma, n, mount, odo]`` (-1 for absent blocks) for the kernels."""
     return np.array([lay.start("bg"), lay.start("ba"), lay.start("sg"), lay.start("sa"),
-                     lay.start("mg"), lay.start("ma"), lay.size], dtype=np.int64)
+                     lay.start("mg"), lay.start("ma"), lay.size, lay.start("mount"), lay.start("odo")],
+                    dtype=np.int64)
 
 
-def drift_vector(drift: DriftModel) -> np.ndarray:
+def drift_vector(drift: DriftModel, mount_diffusion_rad_per_rts: float = 0.0,
+                 odometer_scale_diffusion_per_rts: float = 0.0) -> np.ndarray:
     """The drift model packed for the compiled kernels (``MD_*`` offsets): the Gauss-Markov
-    coefficients ``beta`` [1/s] and the PSDs ``q`` (the squared densities) of the driving noises, SI."""
+    coefficients ``beta`` [1/s] and the PSDs ``q`` (the squared densities) of the driving noises, SI;
+    with the random walks of the land-vehicle states (mounting angles [rad/sqrt(s)], odometer scale
+    [1/sqrt(s)])."""
     v = np.zeros(MODEL_SIZE)
+    v[MD_Q_MOUNT] = mount_diffusion_rad_per_rts ** 2
+    v[MD_Q_ODO] = odometer_scale_diffusion_per_rts ** 2
     v[MD_BETA_G] = drift.gyro_bias_beta_per_s
     v[MD_BETA_A] = drift.accel_bias_beta_per_s
     v[MD_Q_BG] = drift.gyro_bias_diffusion_rps_per_rts ** 2
@@ -111,7 +119,8 @@ def fill_sensor_columns(F, att_row, G_att, vel_row, G_vel, omega_ib_b, f_b, inde
 
 @njit(cache=True)
 def fill_Qc_velocity_and_sensors(Qc, vel, index, mg_pairs, ma_pairs, drift):
-    """The VRW block at row ``vel`` and the sensor-error blocks of ``Q_c`` (n, n), in place."""
+    """The VRW block at row ``vel``, the sensor-error blocks and the land-vehicle blocks (mounting, odometer
+    scale: random walks) of ``Q_c`` (n, n), in place."""
     for k in range(3):
         Qc[vel + k, vel + k] = drift[MD_Q_VRW]
         Qc[index[IX_BG] + k, index[IX_BG] + k] = drift[MD_Q_BG]
@@ -126,39 +135,57 @@ def fill_Qc_velocity_and_sensors(Qc, vel, index, mg_pairs, ma_pairs, drift):
     if index[IX_MA] >= 0:
         for k in range(ma_pairs.shape[0]):
             Qc[index[IX_MA] + k, index[IX_MA] + k] = drift[MD_Q_MA]
+    if index[IX_MOUNT] >= 0:
+        for k in range(2):
+            Qc[index[IX_MOUNT] + k, index[IX_MOUNT] + k] = drift[MD_Q_MOUNT]
+    if index[IX_ODO] >= 0:
+        Qc[index[IX_ODO], index[IX_ODO]] = drift[MD_Q_ODO]
 
 
 # --------------------------------------------------------------------------------------------------
 # the compensation in force (closed loop)
 
-#: compensation components in the order of :meth:`Compensation.vector` (misalignments in MISALIGN_PAIRS order)
+#: compensation components in the order of :meth:`Compensation.vector` (misalignments in MISALIGN_PAIRS order),
+#: then the land-vehicle estimates: the mounting corrections [rad] and the odometer scale-factor error
 COMP_NAMES = tuple([f"gyro_bias_{a}" for a in "xyz"] + [f"accel_bias_{a}" for a in "xyz"]
                    + [f"gyro_scale_{a}" for a in "xyz"] + [f"accel_scale_{a}" for a in "xyz"]
-                   + [f"gyro_misalign_{m}" for m in MISALIGN_NAMES] + [f"accel_misalign_{m}" for m in MISALIGN_NAMES])
+                   + [f"gyro_misalign_{m}" for m in MISALIGN_NAMES] + [f"accel_misalign_{m}" for m in MISALIGN_NAMES]
+                   + ["mount_pitch", "mount_yaw", "odometer_scale"])
 
 
 @dataclass
 class Compensation:
     """The sensor errors compensated so far (SI): biases ``b_g`` [rad/s], ``b_a`` [m/s^2] (3,) and the
-    scale/misalignment matrices ``E_g``, ``E_a`` (3, 3) of ``raw = (I + E) u + b``."""
+    scale/misalignment matrices ``E_g``, ``E_a`` (3, 3) of ``raw = (I + E) u + b``; the land-vehicle
+    estimates: ``mount`` (2,) [rad], the mounting correction (pitch, yaw about the vehicle's y, z axes) of
+    the recorded ``R_vb`` (:meth:`R_vb`), and ``odo_scale``, the odometer scale-factor error
+    (``speed = (1 + odo_scale) v_ref``)."""
 
     b_g: np.ndarray = field(default_factory=lambda: np.zeros(3))
     b_a: np.ndarray = field(default_factory=lambda: np.zeros(3))
     E_g: np.ndarray = field(default_factory=lambda: np.zeros((3, 3)))
     E_a: np.ndarray = field(default_factory=lambda: np.zeros((3, 3)))
+    mount: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    odo_scale: float = 0.0
 
     def copy(self) -> "Compensation":
-        return replace(self, b_g=self.b_g.copy(), b_a=self.b_a.copy(), E_g=self.E_g.copy(), E_a=self.E_a.copy())
+        return replace(self, b_g=self.b_g.copy(), b_a=self.b_a.copy(), E_g=self.E_g.copy(), E_a=self.E_a.copy(),
+                       mount=self.mount.copy())
+
+    def R_vb(self, R_vb_recorded: np.ndarray) -> np.ndarray:
+        """The estimated IMU-to-vehicle rotation ``Exp([0, pitch, yaw]) R_vb_recorded`` (3, 3)."""
+        return mounted_R_vb(np.asarray(R_vb_recorded, float), float(self.mount[0]), float(self.mount[1]))
 
     def inverses(self) -> tuple[np.ndarray, np.ndarray]:
         """``(A_g, A_a) = ((I + E_g)^-1, (I + E_a)^-1)`` (3, 3) for the kernels."""
         return np.linalg.inv(np.eye(3) + self.E_g), np.linalg.inv(np.eye(3) + self.E_a)
 
     def vector(self) -> np.ndarray:
-        """bg(3), ba(3), sg(3), sa(3), mg(6), ma(6) in SI (:data:`COMP_NAMES`)."""
+        """bg(3), ba(3), sg(3), sa(3), mg(6), ma(6), mount(2), odometer scale(1) in SI (:data:`COMP_NAMES`)."""
         mg = [self.E_g[i, j] for i, j in MISALIGN_PAIRS]
         ma = [self.E_a[i, j] for i, j in MISALIGN_PAIRS]
-        return np.concatenate([self.b_g, self.b_a, np.diag(self.E_g), np.diag(self.E_a), mg, ma])
+        return np.concatenate([self.b_g, self.b_a, np.diag(self.E_g), np.diag(self.E_a), mg, ma, self.mount,
+                               [self.odo_scale]])
 
     def inject(self, dx: np.ndarray, lay: StateLayout) -> None:
         """Add the residual sensor errors of a correction ``dx`` (n,) in layout ``lay``."""
@@ -171,11 +198,17 @@ class Compensation:
             if lay.has(block):
                 for (i, j), value in zip(pairs, dx[lay[block]]):
                     E[i, j] += value
+        if lay.has("mount"):
+            self.mount = self.mount + dx[lay["mount"]]
+        if lay.has("odo"):
+            self.odo_scale = float(self.odo_scale + dx[lay["odo"]][0])
 
 
-def sensor_prior_sd(lay: StateLayout, prior: PriorSettings, cal: Calibration) -> np.ndarray:
+def sensor_prior_sd(lay: StateLayout, prior: PriorSettings, cal: Calibration, mount_sd_rad: float = 0.0,
+                    odometer_scale_sd: float = 0.0) -> np.ndarray:
     """Initial sigma (n,) of the sensor blocks of ``lay`` (SI; the navigation part zero): the
-    calibration file's sigmas where present and ``prior.use_calibration_sd``, else the configuration's."""
+    calibration file's sigmas where present and ``prior.use_calibration_sd``, else the configuration's;
+    the land-vehicle blocks (where ``lay`` has them) ``mount_sd_rad`` and ``odometer_scale_sd``."""
     use = prior.use_calibration_sd and bool(cal.sd)
 
     def pick(name: str, default: float, to_si: float) -> float:
@@ -195,4 +228,8 @@ def sensor_prior_sd(lay: StateLayout, prior: PriorSettings, cal: Calibration) ->
             default = prior.gyro_misalign_sd_rad if triad == "gyro" else prior.accel_misalign_sd_rad
             for k, name in enumerate(names):
                 sd[lay[block].start + k] = pick(f"{triad}_misalign_{name}_arcsec", default, ARCSEC_TO_RAD)
+    if lay.has("mount"):
+        sd[lay["mount"]] = mount_sd_rad
+    if lay.has("odo"):
+        sd[lay["odo"]] = odometer_scale_sd
     return sd

@@ -12,6 +12,10 @@ The error state is addressed by name, never by bare offsets.  Blocks (all 3-vect
 ``mg``    residual gyro misalignments (dimensionless, ``M[i, j]`` pairs, see below).
 ``ma``    residual accelerometer misalignments.
 
+``mount``  residual mounting angles of ``R_vb`` (2: pitch, yaw about the vehicle's y and z axes) [rad]:
+          ``R_vb,true = Exp([0, pitch, yaw]) R_vb,estimated`` (the non-holonomic constraint's boresight).
+``odo``    residual odometer scale-factor error (1, dimensionless): ``speed = (1 + k) v_ref``.
+
 Sensor blocks hold the *remaining* sensor error (the model ``raw = (I + E) u + b`` of
 :mod:`bins500_graph.calibration.model`, residual after the compensation already applied): the filter
 feeds each estimate back into the compensation and resets the block to zero (closed loop).
@@ -28,6 +32,9 @@ without misalignments"):
                           the ones car driving makes observable (DESIGN.md pitfall 7)
 ``full33``          33    scale21 + all 12 misalignments (every calibration parameter but the thermal ones)
 ==================  ====  =====================================================================
+
+The land-vehicle blocks ``mount`` and ``odo`` (the ``aiding`` of :func:`layout`) follow the sensor blocks
+of any state set, only where the run uses the constraint or the odometer (``docs/land-vehicle-aiding.md``).
 
 References
 ----------
@@ -51,6 +58,8 @@ MISALIGN_NAMES = ("xy", "xz", "yx", "yz", "zx", "zy")  # order of MISALIGN_PAIRS
 NAV_ERROR_SIZE = 9
 ATT_DOWN = 8  # the down attitude error phi_d (minus the heading error) in those coordinates
 Z_MISALIGN = ("xz", "yz", "zx", "zy")
+#: the land-vehicle augmentation: block name -> component labels
+AIDING_BLOCKS = {"mount": ("pitch", "yaw"), "odo": ("scale",)}
 
 STATE_SETS: dict[str, dict[str, tuple[str, ...]]] = {
     "nav15": {"scale": (), "mg": (), "ma": ()},
@@ -83,6 +92,7 @@ class StateLayout:
     mg_names: tuple[str, ...] = ()
     ma_names: tuple[str, ...] = ()
     labels: tuple[str, ...] = ()
+    aiding: tuple[str, ...] = ()  # the land-vehicle blocks present (:data:`AIDING_BLOCKS`), in order
 
     def __getitem__(self, block: str) -> slice:
         return self.blocks[block]
@@ -96,10 +106,15 @@ class StateLayout:
         return self.blocks[block].start if block in self.blocks else -1
 
 
-def layout(name: str) -> StateLayout:
-    """The :class:`StateLayout` of a named state set (see the module docstring)."""
+def layout(name: str, aiding: tuple[str, ...] = ()) -> StateLayout:
+    """The :class:`StateLayout` of a named state set (see the module docstring), with the land-vehicle
+    blocks ``aiding`` (names of :data:`AIDING_BLOCKS`) after the sensor blocks."""
     if name not in STATE_SETS:
         raise Bins500Error(f"unknown state_set {name!r}; known: {sorted(STATE_SETS)}")
+    unknown = [a for a in aiding if a not in AIDING_BLOCKS]
+    if unknown:
+        raise Bins500Error(f"unknown land-vehicle state block(s) {unknown}; known: {sorted(AIDING_BLOCKS)}")
+    aiding = tuple(a for a in AIDING_BLOCKS if a in aiding)
     spec = STATE_SETS[name]
     blocks: dict[str, slice] = {}
     labels: list[str] = []
@@ -125,5 +140,7 @@ def layout(name: str) -> StateLayout:
             add(block, names)
         pairs[block] = np.array([MISALIGN_PAIRS[MISALIGN_NAMES.index(n)] for n in names],
                                 dtype=np.int64).reshape(-1, 2)
+    for block in aiding:
+        add(block, AIDING_BLOCKS[block])
     return StateLayout(name=name, size=offset, blocks=blocks, mg_pairs=pairs["mg"], ma_pairs=pairs["ma"],
-                       mg_names=tuple(spec["mg"]), ma_names=tuple(spec["ma"]), labels=tuple(labels))
+                       mg_names=tuple(spec["mg"]), ma_names=tuple(spec["ma"]), labels=tuple(labels), aiding=aiding)

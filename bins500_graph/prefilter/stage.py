@@ -6,8 +6,9 @@ smoother, the outage protocol, calibrate, identify, sweeps): the robust prefilte
 calibration, then the decimation to ``strapdown.imu_rate_hz`` when that is set (increments summed,
 :func:`bins500_graph.prefilter.stage.decimate`).  Its value, :class:`CleanImu`, carries everything the
 later stages need of it: the increments, the fault table (the flags of every stage come from it),
-the calibration applied, and the nominal interval and rates, so that nothing is recomputed from
-``median(dt)`` downstream and nothing travels in ``DataFrame.attrs``.
+the calibration applied, the nominal interval and rates, and the standstills the detector found
+(:mod:`bins500_graph.prefilter.standstill`: one detection for the forward filter and the smoother), so
+that nothing is recomputed from ``median(dt)`` downstream and nothing travels in ``DataFrame.attrs``.
 """
 
 from __future__ import annotations
@@ -24,13 +25,14 @@ from bins500_graph.base.errors import Bins500Error
 from bins500_graph.base.tables import DTHETA_COLUMNS, DV_COLUMNS, IMU_COLUMNS, Recording, check_columns
 from bins500_graph.calibration.file import calibration_for
 from bins500_graph.calibration.model import IDENTITY, Calibration
-from bins500_graph.config.prefilter import PrefilterSettings
+from bins500_graph.config.prefilter import PrefilterSettings, StandstillDetectorSettings
 from bins500_graph.config.strapdown import StrapdownSettings
 from bins500_graph.prefilter.gaps import imu_gaps
 from bins500_graph.prefilter.faults import FAULT_COLUMNS
 from bins500_graph.prefilter.robust import prefilter
+from bins500_graph.prefilter.standstill import detect_standstills, empty_standstills
 
-__all__ = ["CleanImu", "clean_imu", "decimate", "nominal_interval_s"]
+__all__ = ["CleanImu", "clean_imu", "decimate", "nominal_interval_s", "recording_standstills"]
 
 log = logging.getLogger(__name__)
 
@@ -61,7 +63,12 @@ class CleanImu:
     recorded_interval_s : float
         Nominal interval of the recorded samples [s] (turns the fault table's sample counts into spans).
     stats : dict
-        The prefilter's statistics (fault counts per kind, noise levels, quanta, smoothing).
+        The prefilter's statistics (fault counts per kind, noise levels, quanta, smoothing; ``standstill``:
+        what the standstill detector used).
+    standstills : DataFrame
+        The standstills found in :attr:`imu` (``start_s, end_s`` [s],
+        :func:`~bins500_graph.prefilter.standstill.detect_standstills`); empty for increments given by hand
+        (:meth:`from_increments`).
     """
 
     imu: pd.DataFrame
@@ -69,6 +76,7 @@ class CleanImu:
     calibration: Calibration = IDENTITY
     recorded_interval_s: float = 0.0
     stats: dict[str, Any] = field(default_factory=dict)
+    standstills: pd.DataFrame = field(default_factory=empty_standstills)
 
     @classmethod
     def from_increments(cls, imu: pd.DataFrame, calibration: Calibration = IDENTITY) -> "CleanImu":
@@ -136,8 +144,33 @@ def clean_imu(rec: Recording, calibration: Calibration | None = None,
     rate_hz = StrapdownSettings.from_config(config).imu_rate_hz
     if rate_hz is not None:
         imu = decimate(imu, rate_hz, interval_s=result.interval_s)
+    still = recording_standstills(rec, imu, StandstillDetectorSettings.from_config(config))
+    stats = dict(result.stats, standstill=still.info)
     return CleanImu(imu=imu, faults=result.faults, calibration=cal, recorded_interval_s=result.interval_s,
-                    stats=result.stats)
+                    stats=stats, standstills=still.segments)
+
+
+def recording_standstills(rec: Recording, imu: pd.DataFrame, settings: StandstillDetectorSettings):
+    """The standstills of clean increments ``imu`` of ``rec``
+    (:func:`~bins500_graph.prefilter.standstill.detect_standstills` with the recording's alignment standstill,
+    start position and odometer)."""
+    t = imu.index.to_numpy(float)
+    if len(t) < 2:
+        return detect_standstills(t, np.zeros(0), np.zeros((0, 3)), np.zeros((0, 3)), settings)
+    al = rec.meta.alignment or {}
+    fine_s = al.get("fine_s")
+    point = al.get("point", al)
+    position = None
+    if point.get("lat") is not None and point.get("h") is not None:
+        position = (float(point["lat"]), float(point["h"]))
+    elif point.get("lat_deg") is not None and point.get("h_m") is not None:
+        position = (np.radians(float(point["lat_deg"])), float(point["h_m"]))
+    elif len(rec.gnss) and np.isfinite(rec.gnss["lat"].iloc[0]):
+        position = (float(rec.gnss["lat"].iloc[0]), float(rec.gnss["h"].iloc[0]))
+    return detect_standstills(t, imu["dt"].to_numpy(float), imu[list(DTHETA_COLUMNS)].to_numpy(float),
+                              imu[list(DV_COLUMNS)].to_numpy(float), settings,
+                              initial_standstill_s=None if fine_s is None else float(fine_s), position=position,
+                              odometer=rec.odometer)
 
 
 def decimate(imu: pd.DataFrame, rate_hz: float, *, interval_s: float | None = None) -> pd.DataFrame:

@@ -76,6 +76,40 @@ gnss:
   vel_sd_default_mps: null           # where the receiver gives a velocity but no sigma; null: the
                                      # documented defaults by fix type (docs/importers.md), as for positions
   max_gap_s: 2.5                     # longer without a used GNSS update: mode ins_autonomous
+nhc:                                 # non-holonomic constraint of land vehicles (docs/land-vehicle-aiding.md):
+                                     # the vehicle reference point's lateral and vertical velocities are zero
+  enabled: auto                      # auto: where the recording's installation.vehicle is land; true; false
+  rate_hz: 10.0                      # updates per second, between GNSS epochs and through GNSS outages [Hz]
+  sd_lateral_mps: 0.1                # 1-sigma of the lateral velocity (tyre slip, vibration) [m/s]
+  sd_vertical_mps: 0.1               # 1-sigma of the vertical velocity (suspension, road) [m/s]
+  unknown_ref_lever_m: 2.0           # reference point unknown: the IMU origin, the sigmas widened by
+                                     # |omega x| this lever (e.g. 0.5 m/s at 15 deg/s) [m]
+  min_speed_mps: 1.0                 # slower: no update (stops are the standstill detector's) [m/s]
+  min_distance_m: 5.0                # the first metres after the navigation start: no update [m]
+  max_yaw_rate_dps: 90.0             # faster yaw (a skid or spin): no update [deg/s]
+  max_lateral_accel_mps2: 6.0        # larger centripetal acceleration |v_x omega_z| (a skid): no update
+  reject_reversing: true             # backwards faster than min_speed_mps: no update
+  mount_states: true                 # estimate the residual mounting pitch and heading (boresight) of R_vb
+  mount_sd_deg: 1.0                  # their prior 1-sigma [deg]
+  mount_diffusion_deg_per_rth: 0.0   # their random walk [deg/sqrt(h)]
+odometer:                            # wheel speed of the reference point (the recording's odometer table)
+  enabled: auto                      # auto: where the recording has an odometer table; true; false
+  rate_hz: 10.0                      # at most this many updates per second [Hz]
+  sd_mps: 0.05                       # 1-sigma where the table gives none [m/s]
+  sd_floor_mps: 0.01                 # lower bound of the sigma [m/s]
+  scale_state: true                  # estimate the odometer scale-factor error
+  scale_sd_ppm: 20000.0              # its prior 1-sigma (tyre radius) [ppm]
+  scale_diffusion_ppm_per_rth: 0.0   # its random walk [ppm/sqrt(h)]
+standstill:                          # zero-velocity and zero-angular-rate updates at the standstills the
+                                     # prefilter stage found (prefilter.standstill), any vehicle
+  enabled: true
+  rate_hz: 1.0                       # updates per second of standstill [Hz]
+  zupt_sd_mps: 0.005                 # zero-velocity sigma [m/s]
+  zaru: true                         # zero angular rate: the gyros measure Earth rate plus bias
+  zaru_sd_floor_dph: 1.0             # lower bound of its sigma (sway at a stop) [deg/h]; the sigma is
+                                     # hypot(gyro ARW / sqrt(interval), this)
+  max_speed_mps: 1.0                 # the filter faster than this (and 3 sigma): no update (a cruise that
+                                     # the IMU cannot tell from a stop) [m/s]
 robust:
   enabled: true
   gate_inflate_prob: 0.999           # chi-square quantile above which R is inflated by NIS/gate
@@ -113,3 +147,8 @@ _schema:
   robust.gate_reject_prob: {min: 0.0, max: 1.0}
   robust.reinit_after_rejections: {min: 1}
   robust.reinit_sensor_sd_factor: {min: 1.0}
+  nhc.enabled: {type: switch, choices: [auto, true, false]}
+  nhc.rate_hz: {min: 0.0}
+  odometer.enabled: {type: switch, choices: [auto, true, false]}
+  odometer.rate_hz: {min: 0.0}
+  standstill.rate_hz: {min: 0.0}

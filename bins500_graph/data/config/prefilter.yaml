@@ -26,6 +26,18 @@ accel_min_noise_mps_rts: 1.0e-6      # likewise for the accelerometers (0.1 ug/s
 smoothing_order: 0                   # Butterworth order; 0 = off (smoothing delays the signal)
 smoothing_cutoff_hz: 50.0            # Butterworth -3 dB frequency [Hz]
 apply_calibration: true              # u = (I + E(T))^-1 (raw - b(T) dt)
+standstill:                          # standstill detector (bins500_graph/prefilter/standstill.py): the GLRT
+                                     # (SHOE) of Skog et al. 2010 over a sliding window, thresholds from the
+                                     # filter's noise model and the initial standstill; the forward filter and
+                                     # the smoother share its segments (CleanImu.standstills)
+  enabled: true
+  window_s: 0.5                      # detector window [s]
+  stationary_quantile: 0.999         # a window at rest passes with this probability (chi-square gate)
+  min_duration_s: 2.0                # shorter runs of still windows are not a standstill [s]
+  trim_s: 0.25                       # trimmed from both ends of each standstill [s]
+  noise_scale: 1.0                   # multiplies the noise model's per-sample sigmas
+  reference_min_s: 1.0               # an initial standstill this long gives the gravity and gyro references [s]
+  odometer_max_speed_mps: 0.05       # where the recording has an odometer: faster is moving [m/s]
 _schema:
   predictor: {choices: [two_sided, causal]}
   predictor_half_window_samples: {min: 1, max: 64}
@@ -45,3 +57,5 @@ _schema:
   accel_min_noise_mps_rts: {min: 0.0}
   smoothing_order: {min: 0, max: 12}
   smoothing_cutoff_hz: {min: 0.0}
+  standstill.window_s: {min: 0.0}
+  standstill.stationary_quantile: {min: 0.0, max: 1.0}

@@ -14,12 +14,18 @@ from __future__ import annotations
 
 import numpy as np
 
+from numba import njit
+
 from bins500_graph.base import earth
+from bins500_graph.base.earth import OMEGA_IE
 from bins500_graph.base.transform import skew
 from bins500_graph.filter.alignment import earth_rate_observation
-from bins500_graph.filter.kernels import ACC_DTH, ACC_T
+from bins500_graph.filter.kernels import ACC_DTH, ACC_T, mounted_R_vb, skew_into
 from bins500_graph.filter.model_base import ModelBase
-from bins500_graph.filter.protocol import EarthRate, GnssPosition, GnssVelocity, KnownPosition, Rows, ZeroVelocity
+from bins500_graph.filter.protocol import (EarthRate, GnssPosition, GnssVelocity, KnownPosition, NonHolonomic,
+                                           OdometerSpeed, Rows, ZeroAngularRate, ZeroVelocity)
+from bins500_graph.filter.phi.error_model import radii_nb
+from bins500_graph.strapdown.kernels import quat_to_R_nb
 from bins500_graph.strapdown.ned import NAV_H, NAV_LAT, NAV_VEL
 
 
@@ -75,5 +81,84 @@ def rows_earth_rate(model: ModelBase, obs: EarthRate) -> Rows:
     return Rows(z, H, R)
 
 
+# --------------------------------------------------------------------------------------------------
+# land vehicle: the reference point's velocity in vehicle axes (docs/land-vehicle-aiding.md)
+
+@njit(cache=True)
+def vehicle_velocity_kernel(nav, R_vb, lever_b, omega_ib_b, n, i_vel, i_att, i_bg, i_mount):
+    """Compiled :func:`vehicle_velocity_rows`: ``(v_v (3,), H (3, n))``; ``i_*`` the blocks' first index
+    (``i_mount`` -1 when absent)."""
+    lat, h, vn, ve = nav[NAV_LAT], nav[NAV_H], nav[3], nav[4]
+    r_m, r_n = radii_nb(lat)
+    w_in = np.array([OMEGA_IE * np.cos(lat) + ve / (r_n + h), -vn / (r_m + h),
+                     -OMEGA_IE * np.sin(lat) - ve * np.tan(lat) / (r_n + h)])
+    R_nb = quat_to_R_nb(nav[6:10])
+    omega_nb_b = omega_ib_b - R_nb.T @ w_in
+    R_vn = R_vb @ R_nb.T
+    vel_n = nav[3:6].copy()
+    v_v = R_vn @ vel_n + R_vb @ np.cross(omega_nb_b, lever_b)
+    H = np.zeros((3, n))
+    S = np.zeros((3, 3))
+    skew_into(S, vel_n)
+    A = -R_vn @ S
+    skew_into(S, lever_b)
+    B = -R_vb @ S
+    for r in range(3):
+        for c in range(3):
+            H[r, i_vel + c] = R_vn[r, c]
+            H[r, i_att + c] = A[r, c]
+            H[r, i_bg + c] = B[r, c]
+    if i_mount >= 0:
+        skew_into(S, v_v)
+        for r in range(3):
+            H[r, i_mount] = S[r, 1]
+            H[r, i_mount + 1] = S[r, 2]
+    return v_v, H
+
+
+def vehicle_velocity_rows(model: ModelBase, R_vb_recorded: np.ndarray, lever_b: np.ndarray,
+                          omega_ib_b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Velocity of the vehicle reference point in vehicle axes ``v_v = R_vb (R_bn v_n + omega_nb_b x l_b)``
+    (3,) [m/s] and its rows ``H`` (3, n) (computed minus true):
+
+    ``vel``: ``R_vn``; ``att``: ``-R_vn [v_n x]`` (``R_bn,c = R_bn (I + [phi x])``); ``bg``: ``-R_vb [l_b x]``
+    (the compensated rate carries the residual bias); ``mount``: ``[v_v x]`` columns pitch, yaw
+    (``R_vb,true = Exp(mu) R_vb``)."""
+    lay = model.layout
+    mount = model.comp.mount
+    R_vb = mounted_R_vb(np.asarray(R_vb_recorded, float), float(mount[0]), float(mount[1]))
+    return vehicle_velocity_kernel(model.nav, R_vb, np.asarray(lever_b, float), np.asarray(omega_ib_b, float),
+                                   model.n, lay.start("vel"), lay.start("att"), lay.start("bg"), lay.start("mount"))
+
+
+def rows_nhc(model: ModelBase, obs: NonHolonomic) -> Rows:
+    """Lateral and vertical velocity of the vehicle reference point: ``z = v_v[1:3] - 0``."""
+    v_v, H = vehicle_velocity_rows(model, obs.R_vb, obs.lever_b, obs.omega_ib_b)
+    return Rows(v_v[1:3].copy(), H[1:3], np.diag(np.asarray(obs.sd_mps, float) ** 2))
+
+
+def rows_odometer(model: ModelBase, obs: OdometerSpeed) -> Rows:
+    """Wheel speed: ``z = (1 + k) v_v[0] - speed``; the ``odo`` state ``k`` (true minus estimated) enters as
+    ``-v_v[0]``."""
+    v_v, H = vehicle_velocity_rows(model, obs.R_vb, obs.lever_b, obs.omega_ib_b)
+    k = model.comp.odo_scale
+    row = (1.0 + k) * H[0:1]
+    if model.layout.has("odo"):
+        row[0, model.layout["odo"]] = -v_v[0]
+    return Rows(np.array([(1.0 + k) * v_v[0] - obs.speed_mps]), row, np.array([[obs.sd_mps ** 2]]))
+
+
+def rows_zaru(model: ModelBase, obs: ZeroAngularRate) -> Rows:
+    """Zero angular rate: ``z = omega_ib_b - R_bn omega_ie_n``; ``bg``: ``I``, ``att``: ``R_bn [omega_ie_n x]``."""
+    lay = model.layout
+    R_bn = model.R_nb.T
+    w_ie = np.array(earth.earth_rate_n(model.nav[NAV_LAT]), float)
+    H = np.zeros((3, model.n))
+    H[:, lay["bg"]] = np.eye(3)
+    H[:, lay["att"]] = R_bn @ skew(w_ie)
+    return Rows(np.asarray(obs.omega_ib_b, float) - R_bn @ w_ie, H, np.eye(3) * obs.sd_rps ** 2)
+
+
 MEASUREMENTS = {GnssPosition.kind: rows_gnss_pos, GnssVelocity.kind: rows_gnss_vel, ZeroVelocity.kind: rows_zupt,
-                KnownPosition.kind: rows_align_pos, EarthRate.kind: rows_earth_rate}
+                KnownPosition.kind: rows_align_pos, EarthRate.kind: rows_earth_rate, NonHolonomic.kind: rows_nhc,
+                OdometerSpeed.kind: rows_odometer, ZeroAngularRate.kind: rows_zaru}

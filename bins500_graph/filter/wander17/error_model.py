@@ -62,13 +62,13 @@ V17, Q0, Q1, H17, NAV17 = 0, 3, 7, 11, 12
 # --------------------------------------------------------------------------------------------------
 # layout
 
-def layout17(state_set: str) -> StateLayout:
+def layout17(state_set: str, aiding: tuple[str, ...] = ()) -> StateLayout:
     """The 17-state (+ height) layout with the sensor augmentation of the phi state set ``state_set``.
 
-    Blocks ``vel`` (3), ``q0`` (4), ``q1`` (4), ``h`` (1), then ``bg ba [sg sa] [mg] [ma]`` in the same
-    order as :func:`bins500_graph.filter.state.layout`.
+    Blocks ``vel`` (3), ``q0`` (4), ``q1`` (4), ``h`` (1), then ``bg ba [sg sa] [mg] [ma] [mount] [odo]`` in the
+    same order as :func:`bins500_graph.filter.state.layout`.
     """
-    phi = layout(state_set)
+    phi = layout(state_set, aiding)
     shift = NAV17 - NAV_ERROR_SIZE
     blocks = {"vel": slice(V17, V17 + 3), "q0": slice(Q0, Q0 + 4), "q1": slice(Q1, Q1 + 4), "h": slice(H17, H17 + 1)}
     for name, sl in phi.blocks.items():
@@ -77,7 +77,8 @@ def layout17(state_set: str) -> StateLayout:
     labels = (["vel_xi", "vel_eta", "vel_zeta"] + [f"q0_{c}" for c in "wxyz"] + [f"q1_{c}" for c in "wxyz"]
               + ["h"] + list(phi.labels[NAV_ERROR_SIZE:]))
     return StateLayout(name=state_set, size=phi.size + shift, blocks=blocks, mg_pairs=phi.mg_pairs,
-                       ma_pairs=phi.ma_pairs, mg_names=phi.mg_names, ma_names=phi.ma_names, labels=tuple(labels))
+                       ma_pairs=phi.ma_pairs, mg_names=phi.mg_names, ma_names=phi.ma_names, labels=tuple(labels),
+                       aiding=phi.aiding)
 
 
 # --------------------------------------------------------------------------------------------------

@@ -25,11 +25,14 @@ Groves, P. D. (2013), section 14.2 (lever arm, eqs. 14.119-14.124).
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
 from bins500_graph.base import earth
-from bins500_graph.filter.kernels import ACC_DTH, ACC_T
+from bins500_graph.base.earth import OMEGA_IE
+from bins500_graph.filter.kernels import ACC_DTH, ACC_T, mounted_R_vb
 from bins500_graph.filter.model_base import ModelBase
-from bins500_graph.filter.protocol import EarthRate, GnssPosition, GnssVelocity, KnownPosition, Rows, ZeroVelocity
+from bins500_graph.filter.protocol import (EarthRate, GnssPosition, GnssVelocity, KnownPosition, NonHolonomic,
+                                           OdometerSpeed, Rows, ZeroAngularRate, ZeroVelocity)
 from bins500_graph.filter.wander17.error_model import H17, skew3, xi_of
 from bins500_graph.strapdown import wander as W
 
@@ -173,5 +176,84 @@ def rows_earth_rate(model: ModelBase, obs: EarthRate) -> Rows:
                                 obs.noise_scale))
 
 
+# --------------------------------------------------------------------------------------------------
+# land vehicle: the reference point's velocity in vehicle axes (docs/land-vehicle-aiding.md)
+
+@njit(cache=True)
+def vehicle_velocity_kernel(nav, R_vb, lever_b, omega_ib_b, n, i_vel, i_q0, i_q1, i_bg, i_mount):
+    """Compiled :func:`vehicle_velocity_rows`: ``(v_v (3,), H (3, n))``; ``i_*`` the blocks' first index."""
+    R_ew, R_wb, _, _ = W.geometry(nav)
+    z_e = R_ew[2, :].copy()
+    omega_eb_b = omega_ib_b - R_wb.T @ (OMEGA_IE * z_e)
+    R_vw = R_vb @ R_wb.T
+    v_w = nav[W.WVEL].copy()
+    v_v = R_vw @ v_w + R_vb @ np.cross(omega_eb_b, lever_b)
+    # the rotation Jacobians of R_wb v_b at v_w: [v_w x] eps1 - [v_w x] R_wb eps0, eps = 2 Xi(q)^T dq
+    Sv = skew3(v_w)
+    J0 = (-Sv @ R_wb) @ (2.0 * xi_of(nav[W.WQ0]).T)
+    J1 = Sv @ (2.0 * xi_of(nav[W.WQ1]).T)
+    A0 = -R_vw @ J0
+    A1 = -R_vw @ J1
+    B = -R_vb @ skew3(lever_b)
+    H = np.zeros((3, n))
+    for r in range(3):
+        for c in range(3):
+            H[r, i_vel + c] = R_vw[r, c]
+            H[r, i_bg + c] = B[r, c]
+        for c in range(4):
+            H[r, i_q0 + c] = A0[r, c]
+            H[r, i_q1 + c] = A1[r, c]
+    if i_mount >= 0:
+        S = skew3(v_v)
+        for r in range(3):
+            H[r, i_mount] = S[r, 1]
+            H[r, i_mount + 1] = S[r, 2]
+    return v_v, H
+
+
+def vehicle_velocity_rows(model: ModelBase, R_vb_recorded: np.ndarray, lever_b: np.ndarray,
+                          omega_ib_b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``v_v = R_vb (R_bw v_w + omega_eb_b x l_b)`` (3,) [m/s] and its rows ``H`` (3, n): ``vel``: ``R_vb R_bw``;
+    ``q0``, ``q1``: ``-R_vb R_bw`` times the rotation Jacobians of ``R_wb v_b`` at ``v_w``
+    (``R_bw,c = R_bw (I + [eps1 x] - [(R_wb eps0) x])``); ``bg``: ``-R_vb [l_b x]``; ``mount``: ``[v_v x]``
+    columns pitch, yaw."""
+    lay = model.layout
+    mount = model.comp.mount
+    R_vb = mounted_R_vb(np.asarray(R_vb_recorded, float), float(mount[0]), float(mount[1]))
+    return vehicle_velocity_kernel(model.nav, R_vb, np.asarray(lever_b, float), np.asarray(omega_ib_b, float),
+                                   model.n, lay.start("vel"), lay.start("q0"), lay.start("q1"), lay.start("bg"),
+                                   lay.start("mount"))
+
+
+def rows_nhc(model: ModelBase, obs: NonHolonomic) -> Rows:
+    """Lateral and vertical velocity of the vehicle reference point: ``z = v_v[1:3] - 0``."""
+    v_v, H = vehicle_velocity_rows(model, obs.R_vb, obs.lever_b, obs.omega_ib_b)
+    return Rows(v_v[1:3].copy(), H[1:3], np.diag(np.asarray(obs.sd_mps, float) ** 2))
+
+
+def rows_odometer(model: ModelBase, obs: OdometerSpeed) -> Rows:
+    """Wheel speed: ``z = (1 + k) v_v[0] - speed``; the ``odo`` state enters as ``-v_v[0]``."""
+    v_v, H = vehicle_velocity_rows(model, obs.R_vb, obs.lever_b, obs.omega_ib_b)
+    k = model.comp.odo_scale
+    row = (1.0 + k) * H[0:1]
+    if model.layout.has("odo"):
+        row[0, model.layout["odo"]] = -v_v[0]
+    return Rows(np.array([(1.0 + k) * v_v[0] - obs.speed_mps]), row, np.array([[obs.sd_mps ** 2]]))
+
+
+def rows_zaru(model: ModelBase, obs: ZeroAngularRate) -> Rows:
+    """Zero angular rate: ``z = omega_ib_b - R_bw omega_ie_w``; ``bg``: ``I``; ``q0``: ``-[(R_bw omega_ie_w) x]``
+    through ``eps0 = 2 Xi(q0)^T dq0`` (the wander-frame errors cancel: the Earth rate in body axes depends on
+    the attitude relative to the Earth only)."""
+    nav, lay = model.nav, model.layout
+    R_ew, R_wb, _, _ = W.geometry(nav)
+    w_b = R_wb.T @ (earth.OMEGA_IE * R_ew[2, :])
+    H = np.zeros((3, model.n))
+    H[:, lay["bg"]] = np.eye(3)
+    H[:, lay["q0"]] = -skew3(w_b) @ (2.0 * xi_of(nav[W.WQ0]).T)
+    return Rows(np.asarray(obs.omega_ib_b, float) - w_b, H, np.eye(3) * obs.sd_rps ** 2)
+
+
 MEASUREMENTS = {GnssPosition.kind: rows_gnss_pos, GnssVelocity.kind: rows_gnss_vel, ZeroVelocity.kind: rows_zupt,
-                KnownPosition.kind: rows_align_pos, EarthRate.kind: rows_earth_rate}
+                KnownPosition.kind: rows_align_pos, EarthRate.kind: rows_earth_rate, NonHolonomic.kind: rows_nhc,
+                OdometerSpeed.kind: rows_odometer, ZeroAngularRate.kind: rows_zaru}

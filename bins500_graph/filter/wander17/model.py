@@ -52,7 +52,7 @@ class Wander17Model(ModelBase):
 
     def __init__(self, st: FilterSettings, lay: StateLayout, t: np.ndarray, dt: np.ndarray, dth: np.ndarray,
                  dv: np.ndarray):
-        super().__init__(st, lay, layout(st.state_set), t, dt, dth, dv, W.WNAV_SIZE)
+        super().__init__(st, lay, layout(st.state_set, lay.aiding), t, dt, dth, dv, W.WNAV_SIZE)
 
     def propagate(self, i1: int, A_g: np.ndarray, A_a: np.ndarray) -> int:
         lay, comp = self.layout, self.comp

@@ -1,0 +1,125 @@
+"""Land-vehicle aiding: the non-holonomic constraint, the odometer, zero angular rate.
+
+Jacobians of every new measurement kind in both error models against finite differences of ``z``
+(the state moved by a closed-loop correction; the gyro-bias column through the compensated rate).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from bins500_graph.base.transform import rpy_to_R, rpy_to_quat
+from bins500_graph.config.filter import FilterSettings
+from bins500_graph.filter.driver import ERROR_MODELS
+from bins500_graph.filter.protocol import NonHolonomic, OdometerSpeed, ZeroAngularRate
+
+AIDING = ("mount", "odo")
+R_VB = rpy_to_R(0.01, -0.12, 0.09)  # a mounting with a few degrees of boresight (as the rtklib drive's)
+LEVER_REF_B = np.array([-1.3, 0.1, 0.6])
+OMEGA_B = np.array([0.02, -0.03, 0.25])  # a turn [rad/s]
+
+
+def _moving_model(name: str, state_set: str = "scale21", heading: float = 0.6):
+    st = FilterSettings.from_config({"filter": {"model": name, "state_set": state_set}})
+    t = np.arange(1, 21) * 0.01
+    model = ERROR_MODELS[name].for_run(st, t, np.full(20, 0.01), np.zeros((20, 3)), np.zeros((20, 3)), AIDING)
+    R_nv = rpy_to_R(0.02, 0.03, heading)
+    R_nb = R_nv @ R_VB
+    vel_n = R_nv @ np.array([12.0, 0.3, -0.1])
+    from bins500_graph.base.transform import R_to_quat
+
+    nav = np.concatenate([[np.radians(48.0), np.radians(11.0), 420.0], vel_n, R_to_quat(R_nb)])
+    model.set_from_ned(nav, np.eye(model.ned_layout.size) * 1e-4)
+    model.k = 20
+    model.comp.mount = np.array([0.004, -0.006])
+    model.comp.odo_scale = 0.012
+    return model
+
+
+def _tangent(model, dx: np.ndarray) -> np.ndarray:
+    """``dx`` with the quaternion blocks of the 17-state model on their tangent space."""
+    lay = model.layout
+    from bins500_graph.strapdown import wander as W
+
+    for block, sl in (("q0", W.WQ0), ("q1", W.WQ1)):
+        if lay.has(block):
+            q = model.nav[sl]
+            dq = dx[lay[block]]
+            dx[lay[block]] = dq - (q @ dq) * q
+    return dx
+
+
+def _quaternion_indices(lay) -> list[int]:
+    return [i for b in ("q0", "q1") if lay.has(b) for i in range(lay[b].start, lay[b].stop)]
+
+
+def _fd_columns(model, make_obs, eps: float):
+    """Finite-difference response of ``z`` to each error-state direction (the bias through the rate; the
+    quaternion blocks, constrained to their tangent space, are left NaN)."""
+    rows = model.measure(make_obs(OMEGA_B))
+    lay, n = model.layout, model.n
+    fd = np.full_like(rows.H, np.nan)
+    quat = _quaternion_indices(lay)
+    for i in range(n):
+        if i in quat:
+            continue
+        if lay["bg"].start <= i < lay["bg"].stop:
+            d = np.zeros(3)
+            d[i - lay["bg"].start] = eps
+            fd[:, i] = (model.measure(make_obs(OMEGA_B + d)).z - rows.z) / eps
+            continue
+        dx = np.zeros(n)
+        dx[i] = eps
+        snap = model.snapshot()
+        model.inject(dx)
+        z1 = model.measure(make_obs(OMEGA_B)).z
+        model.restore(snap)
+        # a correction removes dx from the error: z moves by -H dx
+        fd[:, i] = -(z1 - rows.z) / eps
+    return rows, fd
+
+
+@pytest.mark.parametrize("name", sorted(ERROR_MODELS))
+@pytest.mark.parametrize("kind", ["nhc", "odometer", "zaru"])
+def test_land_measurement_jacobians_match_finite_differences(name, kind):
+    model = _moving_model(name)
+    if kind == "nhc":
+        def make(w):
+            return NonHolonomic(R_VB, LEVER_REF_B, w, np.array([0.1, 0.1]))
+    elif kind == "odometer":
+        def make(w):
+            return OdometerSpeed(11.5, 0.05, R_VB, LEVER_REF_B, w)
+    else:
+        def make(w):
+            return ZeroAngularRate(w, 1e-4)
+    eps = 1e-6
+    rows, fd = _fd_columns(model, make, eps)
+    H = rows.H
+    lay = model.layout
+    quat = _quaternion_indices(lay)
+    other = [i for i in range(model.n) if i not in quat]
+    scale = np.abs(H).max()
+    np.testing.assert_allclose(fd[:, other], H[:, other], rtol=2e-4, atol=2e-4 * scale)
+    # quaternion blocks: random tangent directions, H dx against the finite difference
+    rng = np.random.default_rng(4)
+    for _ in range(6):
+        dx = np.zeros(model.n)
+        dx[quat] = rng.standard_normal(len(quat)) * eps
+        dx = _tangent(model, dx)
+        snap = model.snapshot()
+        z0 = model.measure(make(OMEGA_B)).z
+        model.inject(dx)
+        z1 = model.measure(make(OMEGA_B)).z
+        model.restore(snap)
+        np.testing.assert_allclose(-(z1 - z0), H @ dx, rtol=1e-3, atol=1e-3 * np.abs(H @ dx).max() + 1e-12)
+    # the land-vehicle columns are there and carry the expected physics
+    if kind == "nhc":
+        v_fwd = model.measure(OdometerSpeed(0.0, 1.0, R_VB, LEVER_REF_B, OMEGA_B)).z[0] / (1 + model.comp.odo_scale)
+        # yaw boresight turns forward speed into lateral velocity, pitch into vertical
+        np.testing.assert_allclose(H[0, lay["mount"].start + 1], -v_fwd, rtol=0.05)
+        np.testing.assert_allclose(H[1, lay["mount"].start], v_fwd, rtol=0.05)
+    if kind == "odometer":
+        assert H[0, lay["odo"].start] < -10.0
+    if kind == "zaru":
+        np.testing.assert_allclose(H[:, lay["bg"]], np.eye(3))
