@@ -123,3 +123,53 @@ def test_land_measurement_jacobians_match_finite_differences(name, kind):
         assert H[0, lay["odo"].start] < -10.0
     if kind == "zaru":
         np.testing.assert_allclose(H[:, lay["bg"]], np.eye(3))
+
+
+# ---- the smoother's land factors: Jacobians against central differences on the manifold
+
+
+@pytest.mark.parametrize("kind", ["nhc", "odometer"])
+def test_smoother_land_factor_jacobians_match_finite_differences(kind):
+    import gtsam
+
+    from bins500_graph.smoother.factors.land_factors import make_land_velocity_factor
+
+    rng = np.random.default_rng(7)
+    R_eb = gtsam.Rot3.Expmap(rng.standard_normal(3))
+    v_e = R_eb.matrix() @ (R_VB.T @ np.array([12.0, 0.4, -0.2]))
+    dim = 2 if kind == "nhc" else 1
+    noise = gtsam.noiseModel.Unit.Create(dim)
+    keys = dict(mount_key=2, scale_key=3 if kind == "odometer" else None)
+    f = make_land_velocity_factor(kind, 0, 1, R_VB, LEVER_REF_B, OMEGA_B, noise, speed_mps=11.7, **keys)
+    vals = gtsam.Values()
+    vals.insert(0, gtsam.Pose3(R_eb, np.array([2.8e6, 2.2e6, 5.3e6])))
+    vals.insert(1, v_e)
+    vals.insert(2, np.array([0.01, -0.02]))
+    if kind == "odometer":
+        vals.insert(3, np.array([0.015]))
+    lin = f.linearize(vals)
+    A, b = lin.jacobian()
+    r0 = f.unwhitenedError(vals)
+    np.testing.assert_allclose(-b, r0, atol=1e-12)
+    dims = [6, 3, 2] + ([1] if kind == "odometer" else [])
+    fd = np.zeros_like(A)
+    col, eps = 0, 1e-6
+    for key, d in enumerate(dims):
+        for i in range(d):
+            dx = np.zeros(d)
+            dx[i] = eps
+            out = []
+            for sgn in (1.0, -1.0):
+                v2 = gtsam.Values(vals)
+                if key == 0:
+                    v2.update(0, vals.atPose3(0).retract(sgn * dx))
+                else:
+                    v2.update(key, vals.atVector(key) + sgn * dx)
+                out.append(f.unwhitenedError(v2))
+            fd[:, col] = (out[0] - out[1]) / (2 * eps)
+            col += 1
+    np.testing.assert_allclose(A, fd, rtol=1e-5, atol=1e-6)
+    # without rotation and mounting correction the residual is the vehicle-frame velocity put in
+    f0 = make_land_velocity_factor(kind, 0, 1, R_VB, LEVER_REF_B, np.zeros(3), noise, speed_mps=11.7)
+    expect = np.array([0.4, -0.2]) if kind == "nhc" else np.array([12.0 - 11.7])
+    np.testing.assert_allclose(f0.unwhitenedError(vals), expect, atol=1e-9)

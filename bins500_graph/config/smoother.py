@@ -19,10 +19,12 @@ from typing import Any, Mapping
 
 from bins500_graph.base.units import (DEG_RTH_TO_RAD_RTS, DEG_TO_RAD, DPH_TO_RPS, MG_TO_MPS2, MPS_RTH_TO_MPS_RTS,
                                       RAD_TO_ARCSEC, UNIT_TO_PPM)
+from bins500_graph.config.filter import NhcSettings, OdometerSettings, StandstillSettings
 from bins500_graph.config.load import PROVENANCE_KEY, section_names, validate_config
 
 __all__ = ["BiasProcessSettings", "CalibrationOutputSettings", "SmootherAlignmentSettings", "SmootherGnssSettings",
-           "SmootherNoiseSettings", "SmootherPriorSettings", "SmootherSettings", "SolverSettings"]
+           "SmootherLandSettings", "SmootherNoiseSettings", "SmootherPriorSettings", "SmootherSettings",
+           "SolverSettings"]
 
 SECTION = "smoother"
 RTH_TO_RTS = 1.0 / 60.0  # (unit)/sqrt(h) -> (unit)/sqrt(s)
@@ -122,6 +124,30 @@ class SmootherGnssSettings:
 
 
 @dataclass(frozen=True)
+class SmootherLandSettings:
+    """The land-vehicle factors (``smoother.land``): switches here, the switch ``auto``, sigmas and gates of
+    the forward filter's ``filter.nhc``, ``filter.odometer`` and ``filter.standstill`` (one description of the
+    vehicle for both estimators).
+
+    Attributes
+    ----------
+    nhc, odometer, standstill : bool  the non-holonomic factor at each moving keyframe, the odometer factor
+        at each keyframe with a wheel speed, zero-velocity and zero-rotation factors at the keyframes of each
+        detected standstill (where the forward filter's switch is on, or ``auto`` and the recording qualifies)
+    zero_rotation_sd_rad : float  zero-rotation 1-sigma between standstill keyframes [rad per interval]
+    filter_nhc, filter_odometer, filter_standstill : the filter's settings
+    """
+
+    nhc: bool
+    odometer: bool
+    standstill: bool
+    zero_rotation_sd_rad: float
+    filter_nhc: NhcSettings
+    filter_odometer: OdometerSettings
+    filter_standstill: StandstillSettings
+
+
+@dataclass(frozen=True)
 class SmootherAlignmentSettings:
     """Factors of the stationary alignment.
 
@@ -217,6 +243,7 @@ class SmootherSettings:
     solver: SolverSettings
     covariance: bool
     calibration_output: CalibrationOutputSettings
+    land: SmootherLandSettings | None = None  # None: no land-vehicle factors
 
     @classmethod
     def from_config(cls, config: Mapping[str, Any] | None) -> "SmootherSettings":
@@ -235,7 +262,16 @@ class SmootherSettings:
                    calibration_custom=tuple(str(n) for n in s["calibration_custom"]),
                    gnss=SmootherGnssSettings(**s["gnss"]), alignment=SmootherAlignmentSettings(**s["alignment"]),
                    solver=SolverSettings(**s["solver"]), covariance=bool(s["covariance"]),
-                   calibration_output=_calibration_output(s["calibration_output"]))
+                   calibration_output=_calibration_output(s["calibration_output"]), land=_land(s["land"], flt))
+
+
+def _land(land: Mapping[str, Any], flt: Mapping[str, Any]) -> SmootherLandSettings:
+    return SmootherLandSettings(nhc=bool(land["nhc"]), odometer=bool(land["odometer"]),
+                                standstill=bool(land["standstill"]),
+                                zero_rotation_sd_rad=float(land["zero_rotation_sd_rad"]),
+                                filter_nhc=NhcSettings.from_section(flt["nhc"]),
+                                filter_odometer=OdometerSettings.from_section(flt["odometer"]),
+                                filter_standstill=StandstillSettings.from_section(flt["standstill"]))
 
 
 def _noise(noise: Mapping[str, Any], flt: Mapping[str, Any]) -> SmootherNoiseSettings:

@@ -7,7 +7,9 @@ calibration vector for the drive (key ``3 N``) when calibration states are selec
 
 Factors: the Earth-rotating IMU factor per interval, GNSS position and velocity (robust, lever
 arm), zero velocity and known position during the stationary alignment, the bias process between
-keyframes, priors on the first keyframe (gauge) and on the calibration (factory sigmas).
+keyframes, priors on the first keyframe (gauge) and on the calibration (factory sigmas); for land
+vehicles the non-holonomic and odometer factors, and zero velocity and zero rotation at every detected
+standstill (:mod:`bins500_graph.smoother.land`).
 
 References
 ----------
@@ -43,6 +45,7 @@ from bins500_graph.smoother.factors.calibration_prior import make_bias_prior, ma
 from bins500_graph.smoother.factors.gnss_position_factor import make_gnss_position_factor
 from bins500_graph.smoother.factors.gnss_velocity_factor import make_gnss_velocity_factor
 from bins500_graph.smoother.factors.imu_factor import ImuFactorData, make_imu_factor
+from bins500_graph.smoother.land import add_land_factors
 from bins500_graph.smoother.factors.zero_velocity_factor import (make_known_position_factor,
                                                                  make_zero_rotation_factor,
                                                                  make_zero_velocity_factor)
@@ -58,7 +61,7 @@ ACCEL_BIAS_COLUMNS = ("accel_bias_x", "accel_bias_y", "accel_bias_z")  # [m/s^2]
 KEYS_PER_KEYFRAME = 3
 # factor types, the names of the whitened-residual tables
 FACTOR_TYPES = ("imu", "gnss_position", "gnss_velocity", "zero_velocity", "zero_rotation", "known_position", "bias",
-                "prior")
+                "prior", "nhc", "odometer")
 
 
 def pose_key(k: int) -> int:
@@ -416,8 +419,12 @@ def build_graph(rec: Recording, imu: CleanImu, initial: pd.DataFrame, settings: 
                     known = True
                     break
 
+    land_info = add_land_factors(add, rec, imu, initial, settings, t_kf, kf_idx, R_eb, v_e, fine_s)
+    n_zupt += land_info.pop("n_zero_velocity")
+    n_zrot += land_info.pop("n_zero_rotation")
+
     info = {"n_keyframes": n_kf, "n_imu_samples": len(t), "n_gnss_position": n_pos, "n_gnss_velocity": n_vel,
-            "n_zero_velocity": n_zupt, "n_zero_rotation": n_zrot, "known_position": known, "n_factors": graph.size(),
+            "n_zero_velocity": n_zupt, "n_zero_rotation": n_zrot, "land": land_info, "known_position": known, "n_factors": graph.size(),
             "calibration_parameters": list(cs.names), "keyframe_interval_s": settings.keyframe_interval_s,
             "gyro_arw_rad_rts": settings.noise.gyro_arw_rad_rts, "accel_vrw_mps_rts": settings.noise.accel_vrw_mps_rts,
             "bias_model": settings.bias.model, "calibration_prior_sd_si": calib_prior_sd.tolist()}

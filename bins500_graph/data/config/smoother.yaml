@@ -50,6 +50,12 @@ alignment:
   zero_rotation_sd_rad: 1.0e-6       # 1-sigma per keyframe interval [rad] (micro-motion of a parked car)
   known_position: true               # known-position factor when the recording gives the point
   alignment_point_sd_m: 0.05
+land:                                # land-vehicle factors (docs/land-vehicle-aiding.md); the switch auto,
+                                     # sigmas and gates are the filter's (filter.nhc, odometer, standstill)
+  nhc: true                          # non-holonomic factor at each moving keyframe (where filter.nhc is on)
+  odometer: true                     # odometer factor at each keyframe with a wheel speed (filter.odometer)
+  standstill: true                   # zero velocity and zero rotation at the standstills the prefilter found
+  zero_rotation_sd_rad: 1.0e-5       # zero-rotation 1-sigma between standstill keyframes [rad per interval]
 solver:
   max_iterations: 30
   lambda_initial: 1.0e-9             # DESIGN pitfall 3: small initial damping converges fastest
