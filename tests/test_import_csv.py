@@ -234,3 +234,35 @@ def test_bad_input_through_cli(tmp_path, case, phrase):
     assert str(bad) in text and phrase in text, text
     assert not out.exists()
     assert {p: p.read_bytes() for p in tmp_path.iterdir()} == before
+
+
+def test_odometer_section_round_trip(tmp_path):
+    """The odometer CSV: km/h to m/s, its sigma, on the IMU's time axis, through the recording file; the
+    installation's vehicle and reference point."""
+    from bins500_graph.io.mcap import read_recording
+
+    t_ms = _imu_data()[0]
+    t_odo = GPS_T0_S + 0.1 * np.arange(1, 15)
+    kmh = np.round(np.linspace(0.0, 36.0, len(t_odo)), 2)
+    (tmp_path / "odo.csv").write_text("t,v_kmh,sd\n" + "\n".join(f"{t:.3f},{v},{0.18}" for t, v in zip(t_odo, kmh))
+                                      + "\n")
+    mapping = _mapping(odometer={"file": "odo.csv", "time": {"column": "t", "unit": "s", "epoch": "gps"},
+                                 "speed": {"column": "v_kmh", "unit": "km/h"},
+                                 "speed_sd": {"column": "sd", "unit": "km/h"}})
+    mapping["installation"]["vehicle"] = "land"
+    mapping["installation"]["lever_imu_to_vehicle_ref_b_m"] = [-1.3, 0.0, 0.6]
+    path = _write(tmp_path, mapping)
+    out = tmp_path / "rec.mcap"
+    result = CliRunner().invoke(app, ["import", "csv", "--mapping", str(path), "-o", str(out)])
+    assert result.exit_code == 0, result.output
+    rec = read_recording(out)
+    odo = rec.odometer
+    np.testing.assert_allclose(odo.index.to_numpy(), (np.round(t_odo * 1000) - t_ms[0]) * 1e-3, atol=1e-9)
+    np.testing.assert_allclose(odo["speed_mps"].to_numpy(), kmh / 3.6, rtol=1e-12)
+    np.testing.assert_allclose(odo["sd_mps"].to_numpy(), 0.05, rtol=1e-12)
+    assert rec.meta.installation.vehicle == "land"
+    np.testing.assert_allclose(rec.meta.installation.lever_imu_to_vehicle_ref_b, [-1.3, 0.0, 0.6])
+    bad = _mapping(odometer={"file": "odo.csv", "time": {"column": "t", "unit": "s", "epoch": "relative"},
+                             "speed": {"column": "v_kmh", "unit": "km/h"}})
+    with pytest.raises(Bins500Error, match="odometer.time.epoch"):
+        import_csv(_write(tmp_path, bad))

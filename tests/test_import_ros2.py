@@ -147,7 +147,7 @@ def test_cli_round_trip(tmp_path):
     assert result.exit_code == 0, result.output
     rec = read_recording(out)
     assert len(rec.imu) == N_IMU and len(rec.gnss) == 2 and rec.meta.t0_ns == T0_NS
-    assert rec.meta.source["topics"] == {"imu": "/imu/data", "fix": "/fix", "velocity": "/fix_velocity"}
+    assert rec.meta.source["topics"] == {"imu": "/imu/data", "fix": "/fix", "velocity": "/fix_velocity", "odometer": None}
 
 
 def _cli_refused(tmp_path, args, bad, phrase):

@@ -145,8 +145,13 @@ def _check_recording(rec):
                                rtol=1e-12)
     kinds = [r["kind"] for r in rec.meta.source["repairs"]]
     assert kinds == ["gnss_no_fix_dropped", "gnss_sigma_default"]
-    assert rec.meta.source["topics"] == {"imu": "/imu/data", "fix": "/fix", "velocity": "/fix_velocity"}
-    assert rec.meta.source["topics_not_imported"] == {"/odom": "nav_msgs/msg/Odometry"}
+    assert rec.meta.source["topics"] == {"imu": "/imu/data", "fix": "/fix", "velocity": "/fix_velocity",
+                                         "odometer": "/odom"}
+    assert rec.meta.source["topics_not_imported"] == {}
+    # nav_msgs/Odometry: the child frame's forward speed at its stamp; a zero variance is "unknown"
+    np.testing.assert_allclose(rec.odometer.index.to_numpy(), [0.0], atol=1e-12)
+    np.testing.assert_array_equal(rec.odometer["speed_mps"].to_numpy(), [3.0])
+    assert np.isnan(rec.odometer["sd_mps"].iloc[0])
 
 
 def test_ros2_db3_folder(tmp_path):

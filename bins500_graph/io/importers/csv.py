@@ -27,6 +27,11 @@ each quantity and in which unit.  Every quantity needs its unit; unknown keys ar
       velocity_sd: {columns: [svn, sve, svd], unit: m/s, frame: ned}  # optional
       fix: {column: q, codes: {1: rtk_fixed, 2: rtk_float, 5: single}}  # or {value: rtk_fixed}
       num_sats: {column: ns}                          # optional
+    odometer:                                         # optional: wheel speed of the vehicle reference point
+      file: odo.csv
+      time: {column: t, unit: s, epoch: gps}          # the same epoch kind as the IMU
+      speed: {column: v, unit: m/s}                   # m/s|km/h|mph, signed along the vehicle's forward axis
+      speed_sd: {column: sv, unit: m/s}               # optional (default: the filter's odometer.sd_mps)
 
 Conventions.  IMU axes are taken as they are in the file (the body frame ``b``, forward-right-down
 after the mounting given by the installation).  ``epoch: gps`` means time since the GPS epoch
@@ -83,12 +88,14 @@ FRAMES = ("ned", "enu")
 FIX_CODES = {"none": FIX_NONE, "single": FIX_SINGLE, "dgnss": FIX_DGNSS, "rtk_float": FIX_RTK_FLOAT,
              "rtk_fixed": FIX_RTK_FIXED}
 
-_TOP_KEYS = ("schema_version", "sensor", "installation", "imu", "gnss")
+_TOP_KEYS = ("schema_version", "sensor", "installation", "imu", "gnss", "odometer")
 _READ_KEYS = ("file", "delimiter", "header", "skip_rows", "comment")
 _IMU_KEYS = _READ_KEYS + ("time", "gyro", "accel", "temperature")
 _GNSS_KEYS = _READ_KEYS + ("time", "lat", "lon", "height", "velocity", "speed", "course", "climb",
                            "position_sd", "velocity_sd", "fix", "num_sats")
 _TIME_KEYS = ("column", "unit", "epoch")
+_ODOMETER_KEYS = _READ_KEYS + ("time", "speed", "speed_sd")
+ODOMETER_SPEED_UNITS = {"m/s": 1.0, "km/h": 1.0 / 3.6, "mph": 0.44704}
 
 
 def _is_number(text: str) -> bool:
@@ -305,6 +312,29 @@ def _frame_ned(block: np.ndarray, section: Mapping[str, Any], where: str, mappin
     return np.column_stack([block[:, 1], block[:, 0], block[:, 2] if sigma else -block[:, 2]])
 
 
+def _read_odometer(section: Any, base: Path, mapping_path, t0_ns: int, epoch: str):
+    """The ``odometer`` section: a table ``speed_mps, sd_mps`` on the recording's time axis."""
+    check_keys(section, _ODOMETER_KEYS, "odometer", mapping_path)
+    for key in ("file", "time", "speed"):
+        if key not in section:
+            fail(f"odometer lacks {key!r}", mapping_path)
+    table = _Table(section, "odometer", base, mapping_path)
+    t_ns, o_epoch = _time_ns(table, section["time"], "odometer.time", mapping_path)
+    if o_epoch != epoch:
+        fail(f"odometer.time.epoch {o_epoch!r} differs from imu.time.epoch {epoch!r}", mapping_path)
+    sub = check_keys(section["speed"], ("column", "unit"), "odometer.speed", mapping_path)
+    _, factor = _unit(sub, ODOMETER_SPEED_UNITS, "odometer.speed", mapping_path)
+    speed = table.column(sub.get("column"), "odometer.speed column", mapping_path) * factor
+    sd = np.full(len(speed), np.nan)
+    if "speed_sd" in section:
+        sub = check_keys(section["speed_sd"], ("column", "unit"), "odometer.speed_sd", mapping_path)
+        _, factor_sd = _unit(sub, ODOMETER_SPEED_UNITS, "odometer.speed_sd", mapping_path)
+        sd = table.column(sub.get("column"), "odometer.speed_sd column", mapping_path, allow_missing=True) * factor_sd
+        if np.any(sd[np.isfinite(sd)] <= 0.0):
+            fail("odometer.speed_sd must be positive", table.path)
+    return table, make_table((t_ns - t0_ns) * 1e-9, {"speed_mps": speed, "sd_mps": sd}, t0_ns)
+
+
 def _read_imu(section: Any, base: Path, mapping_path):
     check_keys(section, _IMU_KEYS, "imu", mapping_path)
     for key in ("file", "time", "gyro", "accel"):
@@ -505,6 +535,11 @@ def import_csv(mapping: str | os.PathLike) -> Recording:
         files["gnss_csv"] = {"name": gnss_table.path.name, "sha256": file_sha256(gnss_table.path)}
     else:
         gnss = empty_gnss(t0_ns)
+    odometer = None
+    if "odometer" in content:
+        odo_table, odometer = _read_odometer(content["odometer"], base, mapping_path, t0_ns, epoch)
+        files["odometer_csv"] = {"name": odo_table.path.name, "sha256": file_sha256(odo_table.path)}
+        repairs += odo_table.repairs()
     files["mapping"] = {"name": mapping_path.name, "sha256": file_sha256(mapping_path)}
     inst = dataclasses.replace(inst, sensor=sensor_names)
     sensor = inst.sensor_meta(median_rate_hz(t_s), "rates" if kind == "rate" else "increments")
@@ -527,7 +562,7 @@ def import_csv(mapping: str | os.PathLike) -> Recording:
                          factory_calibration=identity_calibration_dict(sensor),
                          gnss_rate_hz=median_rate_hz(gnss.index.to_numpy()), t0_ns=t0_ns,
                          time_system="gps" if epoch == "gps" else "relative", height_reference="ellipsoid")
-    return Recording(imu=imu, gnss=gnss, meta=meta, temperature=temperature)
+    return Recording(imu=imu, gnss=gnss, meta=meta, temperature=temperature, odometer=odometer)
 
 
 __all__ = ["import_csv", "GYRO_UNITS", "ACCEL_UNITS", "TIME_UNITS_NS", "FIX_CODES"]

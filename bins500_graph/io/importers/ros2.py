@@ -5,8 +5,8 @@ Bag formats (told apart by content, :func:`bag_format`): a ROS 2 MCAP file (deco
 ``mcap_ros2``), a ROS 2 bag folder or bare ``.db3`` file, a ROS 1 ``.bag`` (decoded with ``rosbags``
 in :mod:`bins500_graph.io.importers.rosbag`).  Every format goes through the same conversion,
 :func:`recording_from_messages`, and the shared GNSS repairs (:mod:`bins500_graph.io.importers.gnss`).
-``nav_msgs/msg/Odometry`` and ``geometry_msgs/msg/TwistStamped`` topics are listed in
-``meta.source["topics_not_imported"]``: the recording format has no odometer channel yet.
+A wheel-odometry topic (``nav_msgs/msg/Odometry`` or ``geometry_msgs/msg/TwistStamped``, the only one of
+either type) becomes the recording's odometer table.
 
 Mapping
 -------
@@ -34,6 +34,12 @@ TwistWithCovarianceStamped
     (a non-positive variance, ROS's "unknown", gives NaN).  Each velocity is attached to the fix
     with the same stamp within :data:`VEL_MATCH_TOL_NS`; fixes without one have NaN velocity.
 
+Odometry, TwistStamped
+    ``twist(.twist).linear.x`` [m/s]: the forward speed of the child (vehicle) frame (REP 103: x forward,
+    the same axis in FLU and FRD), taken as the speed of the vehicle reference point
+    (installation ``lever_arms_m.vehicle_ref``); its sigma ``sqrt(twist.covariance[0])`` for Odometry
+    (a non-positive variance: NaN, the filter's default), NaN for TwistStamped.  Same time base as the IMU.
+
 Time: ROS stamps are Unix time (UTC by convention); ``t0_ns`` is the first IMU stamp plus the
 installation's IMU time offset; ``time_system = "utc"``.
 
@@ -60,9 +66,9 @@ import numpy as np
 from bins500_graph._version import __version__
 from bins500_graph.base.errors import Bins500Error
 from bins500_graph.io.importers.gnss import repair_gnss
-from bins500_graph.io.importers.ros_messages import (FIX_TYPE, IMU_TYPE, VEL_TYPE, BagMessages, fix_values,
-                                                     imu_values, missing_extra, pick_topics, stamp_ns,
-                                                     vel_values)
+from bins500_graph.io.importers.ros_messages import (FIX_TYPE, IMU_TYPE, ODOMETER_TYPES, VEL_TYPE, BagMessages,
+                                                     fix_values, imu_values, missing_extra, odometer_values,
+                                                     pick_topics, stamp_ns, vel_values)
 from bins500_graph.io.importers.installation import (Installation, check_accel_magnitude, record_repairs, check_increasing, fail,
                                            file_sha256, identity_calibration_dict, increments_from_rates,
                                            load_installation, median_rate_hz, require_file)
@@ -72,8 +78,6 @@ from bins500_graph.base.units import DEG_TO_RAD
 
 log = logging.getLogger(__name__)
 
-# wheel-odometry types: listed in meta.source (not imported until the recording has an odometer channel)
-ODOMETER_TYPES = ("nav_msgs/msg/Odometry", "geometry_msgs/msg/TwistStamped")
 ROSBAG1_MAGIC = b"#ROSBAG V2.0"
 SQLITE_MAGIC = b"SQLite format 3\x00"
 VEL_MATCH_TOL_NS = 10_000_000  # velocity <-> fix stamp match tolerance (10 ms)
@@ -143,7 +147,9 @@ def _read_mcap_bag(path, imu_topic, fix_topic, vel_topic) -> BagMessages:
                if topics["fix"] else None)
         vel = (_decode(reader, topics["velocity"], channels[topics["velocity"]][1], 6, vel_values, path)
                if topics["velocity"] else None)
-    return BagMessages(imu=imu, fix=fix, vel=vel, topics=topics, channels=channels)
+        odo = (_decode(reader, topics["odometer"], channels[topics["odometer"]][1], 2, odometer_values, path)
+               if topics["odometer"] else None)
+    return BagMessages(imu=imu, fix=fix, vel=vel, topics=topics, channels=channels, odometer=odo)
 
 
 def bag_format(path: Path) -> str:
@@ -297,11 +303,20 @@ def recording_from_messages(messages: BagMessages, inst: Installation, path: Pat
             log.warning("%s: no %s topic; the recording has no GNSS", path, FIX_TYPE)
         gnss = empty_gnss(t0_ns)
 
-    not_imported = {t: typ for t, (typ, _) in messages.channels.items() if typ in ODOMETER_TYPES}
-    if not_imported:
-        notes.append(f"topics {sorted(not_imported)} ({', '.join(sorted(set(not_imported.values())))}) not "
-                     "imported: the recording format has no odometer channel yet")
-        log.warning("%s: %s", path, notes[-1])
+    odometer = None
+    odo_topic = messages.topics.get("odometer")
+    if messages.odometer is not None and len(messages.odometer[0]):
+        odo_ns, odo_vals, _ = messages.odometer
+        order = np.argsort(odo_ns, kind="stable")
+        odo_ns, odo_vals = odo_ns[order], odo_vals[order]
+        keep = np.concatenate([[True], np.diff(odo_ns) > 0])  # one sample per stamp
+        if not keep.all():
+            notes.append(f"{odo_topic}: {int((~keep).sum())} messages with a repeated stamp dropped")
+        odo_ns, odo_vals = odo_ns[keep], odo_vals[keep]
+        odometer = make_table((odo_ns - t0_ns) * 1e-9,
+                              {"speed_mps": odo_vals[:, 0], "sd_mps": _sigma(odo_vals[:, 1])}, t0_ns)
+    not_imported: dict[str, str] = {t: typ for t, (typ, _) in messages.channels.items()
+                                    if typ in ODOMETER_TYPES and t != odo_topic}
     default_model = "ROS 1 sensor_msgs/Imu" if kind == "rosbag1" else "ROS 2 sensor_msgs/Imu"
     sensor = inst.sensor_meta(median_rate_hz(t_s), "rates", default_model=default_model,
                               default_receiver=default_model.replace("Imu", "NavSatFix"))
@@ -327,7 +342,7 @@ def recording_from_messages(messages: BagMessages, inst: Installation, path: Pat
                          factory_calibration=identity_calibration_dict(sensor),
                          gnss_rate_hz=median_rate_hz(gnss.index.to_numpy()), t0_ns=t0_ns,
                          time_system="utc", height_reference="ellipsoid")
-    return Recording(imu=imu, gnss=gnss, meta=meta)
+    return Recording(imu=imu, gnss=gnss, meta=meta, odometer=odometer)
 
 
 __all__ = ["import_ros2", "bag_format", "recording_from_messages", "BagMessages", "IMU_TYPE", "FIX_TYPE", "VEL_TYPE", "VEL_MATCH_TOL_NS", "NAVSAT_STATUS_TO_FIX"]

@@ -17,6 +17,9 @@ from bins500_graph.io.importers.installation import fail
 IMU_TYPE = "sensor_msgs/msg/Imu"
 FIX_TYPE = "sensor_msgs/msg/NavSatFix"
 VEL_TYPE = "geometry_msgs/msg/TwistWithCovarianceStamped"
+ODOMETRY_TYPE = "nav_msgs/msg/Odometry"
+TWIST_TYPE = "geometry_msgs/msg/TwistStamped"
+ODOMETER_TYPES = (ODOMETRY_TYPE, TWIST_TYPE)  # wheel odometry: the forward speed of the vehicle (child) frame
 
 
 @dataclass(frozen=True)
@@ -26,6 +29,8 @@ class BagMessages:
     ``imu``, ``fix``, ``vel``: (stamps (k,) int64 ns, values (k, w), frame ids) or None, with the
     value layouts of :func:`imu_values` (6), :func:`fix_values` (8) and :func:`vel_values` (6).
     ``topics``: the chosen topic of each role; ``channels``: every topic of the bag -> (type, count).
+    ``odometer``: the wheel-odometry topic (``nav_msgs/Odometry`` or ``geometry_msgs/TwistStamped``), layout
+    of :func:`odometer_values`.
     """
 
     imu: tuple[np.ndarray, np.ndarray, list[str]]
@@ -33,6 +38,7 @@ class BagMessages:
     vel: tuple[np.ndarray, np.ndarray, list[str]] | None
     topics: dict[str, str | None]
     channels: dict[str, tuple[str, int]]
+    odometer: tuple[np.ndarray, np.ndarray, list[str]] | None = None  # values of :func:`odometer_values` (2)
 
 
 def missing_extra(package: str, what: str) -> Bins500Error:
@@ -44,7 +50,24 @@ def pick_topics(channels, imu_topic, fix_topic, vel_topic, path) -> dict[str, st
     """The topic of each role (the only one of its type unless named)."""
     return {"imu": pick_topic(channels, imu_topic, IMU_TYPE, path, required=True),
             "fix": pick_topic(channels, fix_topic, FIX_TYPE, path, required=False),
-            "velocity": pick_topic(channels, vel_topic, VEL_TYPE, path, required=False)}
+            "velocity": pick_topic(channels, vel_topic, VEL_TYPE, path, required=False),
+            "odometer": pick_odometer_topic(channels, path)}
+
+
+def pick_odometer_topic(channels, path) -> str | None:
+    """The only wheel-odometry topic (``ODOMETER_TYPES``), None without one; several: a one-line error."""
+    candidates = sorted(t for t, (name, _) in channels.items() if name in ODOMETER_TYPES)
+    if len(candidates) > 1:
+        fail(f"several odometry topics {candidates}; the importer takes one (remove the others from the bag)", path)
+    return candidates[0] if candidates else None
+
+
+def odometer_values(msg) -> list[float]:
+    """``[speed, variance]``: ``twist.linear.x`` of the child (vehicle) frame [m/s] (REP 103: x forward) and
+    its variance (``nav_msgs/Odometry``: ``twist.covariance[0]``; a TwistStamped has none: NaN)."""
+    if hasattr(msg, "child_frame_id"):  # nav_msgs/Odometry: TwistWithCovariance in the child frame
+        return [msg.twist.twist.linear.x, msg.twist.covariance[0]]
+    return [msg.twist.linear.x, float("nan")]
 
 
 def pick_topic(channels, wanted: str | None, msg_type: str, path, *, required: bool) -> str | None:
@@ -85,5 +108,6 @@ def vel_values(msg) -> list[float]:
 
 
 
-__all__ = ["IMU_TYPE", "FIX_TYPE", "VEL_TYPE", "BagMessages", "missing_extra", "pick_topic", "pick_topics",
+__all__ = ["IMU_TYPE", "FIX_TYPE", "VEL_TYPE", "ODOMETER_TYPES", "ODOMETRY_TYPE", "TWIST_TYPE", "odometer_values",
+           "pick_odometer_topic", "BagMessages", "missing_extra", "pick_topic", "pick_topics",
            "stamp_ns", "imu_values", "fix_values", "vel_values"]

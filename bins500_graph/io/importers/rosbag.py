@@ -30,7 +30,7 @@ import numpy as np
 from bins500_graph.base.errors import Bins500Error
 from bins500_graph.io.importers.installation import fail
 from bins500_graph.io.importers.ros_messages import (BagMessages, fix_values, imu_values, missing_extra,
-                                                     pick_topics, stamp_ns, vel_values)
+                                                     odometer_values, pick_topics, stamp_ns, vel_values)
 
 log = logging.getLogger(__name__)
 
@@ -103,9 +103,11 @@ def read_rosbag(path: Path, kind: str, imu_topic: str | None, fix_topic: str | N
                    if topics["fix"] else None)
             vel = (_decode(reader, topics["velocity"], channels[topics["velocity"]][1], 6, vel_values, path)
                    if topics["velocity"] else None)
+            odo = (_decode(reader, topics["odometer"], channels[topics["odometer"]][1], 2, odometer_values, path)
+                   if topics["odometer"] else None)
         finally:
             reader.close()
-    return BagMessages(imu=imu, fix=fix, vel=vel, topics=topics, channels=channels)
+    return BagMessages(imu=imu, fix=fix, vel=vel, topics=topics, channels=channels, odometer=odo)
 
 
 __all__ = ["read_rosbag"]
