@@ -173,3 +173,56 @@ def test_smoother_land_factor_jacobians_match_finite_differences(kind):
     f0 = make_land_velocity_factor(kind, 0, 1, R_VB, LEVER_REF_B, np.zeros(3), noise, speed_mps=11.7)
     expect = np.array([0.4, -0.2]) if kind == "nhc" else np.array([12.0 - 11.7])
     np.testing.assert_allclose(f0.unwhitenedError(vals), expect, atol=1e-9)
+
+
+# ---- standstills anywhere in the drive: the detector against the simulator's truth, the flag table
+
+STOP_DRIVE = dict(duration_s=420.0, align_s=120.0, imu_rate_hz=100.0, seed=2, odometer=True)
+
+
+def _true_stops(rec, min_s: float = 4.0) -> list[tuple[float, float]]:
+    tr = rec.truth
+    t = tr.index.to_numpy(float)
+    speed = np.linalg.norm(tr[["vel_n", "vel_e", "vel_d"]].to_numpy(float), axis=1)
+    still = speed < 1e-3
+    edges = np.diff(np.concatenate([[0], still.astype(np.int8), [0]]))
+    a, b = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
+    return [(t[i], t[j - 1]) for i, j in zip(a, b) if t[j - 1] - t[i] >= min_s]
+
+
+def test_standstill_detector_finds_the_true_stops(drive_factory):
+    from bins500_graph.prefilter.stage import clean_imu
+
+    rec = drive_factory("demo", **STOP_DRIVE)
+    segs = clean_imu(rec).standstills[["start_s", "end_s"]].to_numpy(float)
+    stops = _true_stops(rec)
+    assert len(stops) >= 2  # the alignment standstill and at least one stop in the drive
+    tr = rec.truth
+    t_tr = tr.index.to_numpy(float)
+    speed = np.linalg.norm(tr[["vel_n", "vel_e", "vel_d"]].to_numpy(float), axis=1)
+    for a, b in segs:  # no false standstill: the truth stands still throughout each segment
+        inside = (t_tr >= a) & (t_tr <= b)
+        assert speed[inside].max() < 0.02, (a, b, speed[inside].max())
+    for a, b in stops:  # every true stop of 4 s or more is found, covering most of it
+        cover = sum(max(0.0, min(b, s1) - max(a, s0)) for s0, s1 in segs)
+        assert cover >= 0.6 * (b - a), (a, b, cover)
+
+
+def test_standstills_are_flagged_and_updated(drive_factory):
+    from bins500_graph.filter.forward import run_forward
+
+    rec = drive_factory("demo", **STOP_DRIVE)
+    res = run_forward(rec, None)
+    la = res.info["land_aiding"]
+    assert la["nhc"] and la["odometer"] and la["standstill"]  # a land vehicle with a wheel-speed table
+    assert la["counts"]["zupt_used"] > 0 and la["counts"]["zaru_used"] > 0
+    flags = res.flags
+    notes = flags[(flags["kind"] == "standstill") & (flags["severity"] == "note")]
+    # one note per standstill used (standstills closer than the merge gap share a row and count it)
+    assert int(notes["count"].sum()) == la["standstills_used"] >= 2
+    # the odometer scale-factor state finds the simulator's own scale error
+    true_scale = rec.meta.true_sensor_errors["odometer"]["scale_error_ppm"] * 1e-6
+    est = res.sensor_errors["odometer_scale"].to_numpy(float)[-1]
+    sd = res.sensor_errors["sd_odometer_scale"].to_numpy(float)[-1] if "sd_odometer_scale" in res.sensor_errors \
+        else np.nan
+    assert abs(est - true_scale) < max(1e-3, 3 * sd if np.isfinite(sd) else 0.0), (est, true_scale, sd)

@@ -89,6 +89,7 @@ class StandstillDetectorSettings:
     window_s : float  detector window [s]
     stationary_quantile : float  a window at rest passes with this probability
     min_duration_s, trim_s : float  shortest standstill; trimmed from both ends [s]
+    bridge_s : float  gaps of moving samples this short inside a standstill are closed [s]
     noise_scale : float  multiplies the per-sample sigmas of the noise model
     reference_min_s : float  an initial standstill this long gives the gravity and gyro references [s]
     odometer_max_speed_mps : float  where an odometer is recorded: faster is moving [m/s]
@@ -102,6 +103,7 @@ class StandstillDetectorSettings:
     stationary_quantile: float = 0.999
     min_duration_s: float = 2.0
     trim_s: float = 0.25
+    bridge_s: float = 1.0
     noise_scale: float = 1.0
     reference_min_s: float = 1.0
     odometer_max_speed_mps: float = 0.05
@@ -120,6 +122,7 @@ class StandstillDetectorSettings:
         return cls(enabled=bool(section["enabled"]), window_s=float(section["window_s"]),
                    stationary_quantile=float(section["stationary_quantile"]),
                    min_duration_s=float(section["min_duration_s"]), trim_s=float(section["trim_s"]),
+                   bridge_s=float(section["bridge_s"]),
                    noise_scale=float(section["noise_scale"]), reference_min_s=float(section["reference_min_s"]),
                    odometer_max_speed_mps=float(section["odometer_max_speed_mps"]),
                    gyro_arw_rad_rts=fs.drift.gyro_arw_rad_rts, accel_vrw_mps_rts=fs.drift.accel_vrw_mps_rts,

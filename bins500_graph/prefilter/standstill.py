@@ -25,7 +25,8 @@ with the references' uncertainty ``sigma_g``, ``sigma_b`` added::
 (``S`` the sums of squares about the window means), a chi-square variable with ``6 W - 2`` degrees of
 freedom at rest; with ``sigma_g = sigma_b = 0`` and ``b = 0`` this is SHOE itself.  A window is at rest
 when ``W T`` stays below the ``stationary_quantile`` of that distribution: the threshold follows from the
-noise model, not from a hand constant.
+noise model, not from a hand constant.  At rest a window still fails with probability ``1 - quantile``
+(a few times in a minute's stop at 100 Hz): gaps of at most ``bridge_s`` between still samples are closed.
 
 Thresholds and references
 -------------------------
@@ -183,6 +184,13 @@ def detect_standstills(t: np.ndarray, dt: np.ndarray, dtheta: np.ndarray, dv: np
     still = np.zeros(n, bool)
     half = W // 2
     still[half:half + len(still_win)] = still_win
+    # a window at rest fails the gate with probability 1 - quantile: bridge short gaps inside a stop
+    n_bridge = int(round(settings.bridge_s / dt_nom))
+    if n_bridge > 0:
+        starts, ends = _runs(~still)
+        inner = (starts > 0) & (ends < n) & (ends - starts <= n_bridge)
+        for a, b in zip(starts[inner], ends[inner]):
+            still[a:b] = True
     if odometer is not None and len(odometer):
         t_o = odometer.index.to_numpy(float)
         speed = np.abs(odometer["speed_mps"].to_numpy(float))

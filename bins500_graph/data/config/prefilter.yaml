@@ -35,6 +35,8 @@ standstill:                          # standstill detector (bins500_graph/prefil
   stationary_quantile: 0.999         # a window at rest passes with this probability (chi-square gate)
   min_duration_s: 2.0                # shorter runs of still windows are not a standstill [s]
   trim_s: 0.25                       # trimmed from both ends of each standstill [s]
+  bridge_s: 1.0                      # a window at rest fails the 0.999 gate now and then: gaps of moving
+                                     # samples this short between still ones are closed [s]
   noise_scale: 1.0                   # multiplies the noise model's per-sample sigmas
   reference_min_s: 1.0               # an initial standstill this long gives the gravity and gyro references [s]
   odometer_max_speed_mps: 0.05       # where the recording has an odometer: faster is moving [m/s]
@@ -58,4 +60,5 @@ _schema:
   smoothing_order: {min: 0, max: 12}
   smoothing_cutoff_hz: {min: 0.0}
   standstill.window_s: {min: 0.0}
+  standstill.bridge_s: {min: 0.0}
   standstill.stationary_quantile: {min: 0.0, max: 1.0}
