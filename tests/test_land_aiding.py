@@ -226,3 +226,54 @@ def test_standstills_are_flagged_and_updated(drive_factory):
     sd = res.sensor_errors["sd_odometer_scale"].to_numpy(float)[-1] if "sd_odometer_scale" in res.sensor_errors \
         else np.nan
     assert abs(est - true_scale) < max(1e-3, 3 * sd if np.isfinite(sd) else 0.0), (est, true_scale, sd)
+
+
+# ---- acceptance (issue 16): a simulated land drive, 60 s outages, NHC off / on / with the odometer
+
+#: the filter told the simulator preset's own noise and error magnitudes (a lab figure: the mems preset's
+#: ARW 0.15 deg/rth, VRW 0.06 m/s/rth, bias and scale priors near its residual ranges)
+MEMS_FILTER = {"state_set": "scale21", "noise": {"gyro_arw_deg_rth": 0.15, "accel_vrw_mps_rth": 0.06},
+               "drift_model": {"gyro_bias_diffusion_dph_per_rth": 0.1, "accel_bias_diffusion_mg_per_rth": 0.005},
+               "prior": {"gyro_bias_sd_dph": 7.0, "accel_bias_sd_mg": 1.4, "gyro_scale_sd_ppm": 700.0,
+                         "accel_scale_sd_ppm": 700.0}}
+OUTAGES = [(90.0, 150.0), (200.0, 260.0), (310.0, 370.0), (400.0, 460.0)]  # 60 s each [s]
+
+
+def _outage_maxima(rec, config) -> np.ndarray:
+    """Forward run with the GNSS fixes inside ``OUTAGES`` removed: the largest horizontal error against
+    truth inside each outage [m]."""
+    from bins500_graph.base.earth import radii
+    from bins500_graph.filter.forward import run_forward
+
+    t_g = rec.gnss.index.to_numpy(float)
+    mask = np.ones(len(t_g), bool)
+    for a, b in OUTAGES:
+        mask &= ~((t_g > a) & (t_g < b))
+    res = run_forward(rec, config, gnss_mask=mask)
+    tr = res.trajectory
+    t = tr.index.to_numpy(float)
+    truth = rec.truth
+    tt = truth.index.to_numpy(float)
+    lat_t, lon_t = (np.interp(t, tt, truth[c].to_numpy(float)) for c in ("lat", "lon"))
+    R_n, R_e = radii(lat_t)
+    dn = (tr["lat"].to_numpy(float) - lat_t) * R_n
+    de = (tr["lon"].to_numpy(float) - lon_t) * R_e * np.cos(lat_t)
+    err = np.hypot(dn, de)
+    return np.array([err[(t >= a) & (t <= b)].max() for a, b in OUTAGES]), res.info["land_aiding"]
+
+
+def test_nhc_and_odometer_shrink_the_60s_outage_error(drive_factory):
+    """Same drive, same seed: the non-holonomic constraint cuts the RMS of the outage maxima by at least 30 %,
+    the odometer by a further 30 % (issue 16 acceptance, reduced to one pattern of three 60 s outages on a
+    360 s sine drive of the mems preset, in-motion alignment)."""
+    rec = drive_factory("demo", duration_s=480.0, align_s=30.0, imu_rate_hz=100.0, sensor="mems", seed=1,
+                        odometer=True)
+    off, la_off = _outage_maxima(rec, {"filter": {**MEMS_FILTER, "nhc": {"enabled": False},
+                                                  "odometer": {"enabled": False}}})
+    nhc, la_nhc = _outage_maxima(rec, {"filter": {**MEMS_FILTER, "odometer": {"enabled": False}}})
+    odo, la_odo = _outage_maxima(rec, {"filter": MEMS_FILTER})
+    rms = {k: float(np.sqrt(np.mean(v ** 2))) for k, v in (("off", off), ("nhc", nhc), ("odo", odo))}
+    print("60 s outage RMS of maxima [m]:", rms)
+    assert not la_off["nhc"] and la_nhc["nhc"] and la_odo["nhc"] and la_odo["odometer"]  # auto: land vehicle
+    assert rms["nhc"] <= 0.7 * rms["off"], rms
+    assert rms["odo"] <= 0.7 * rms["nhc"], rms
