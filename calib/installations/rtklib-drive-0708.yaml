@@ -3,7 +3,7 @@
 # Frames: vehicle v forward-right-down; IMU b = the sensor's own axes. Schema: docs/importers.md.
 schema_version: 1
 description: "rtklib-drive-0708: roof-mounted low-cost MEMS IMU and u-blox RTK receiver (publisher's configuration)"
-vehicle: land                      # a car: the heading follows the course over ground
+vehicle: land                      # a car: the heading follows the course over ground, the non-holonomic constraint applies
 sensor:
   model: "rtklib-drive-0708 low-cost MEMS IMU"
   serial: "rtklib-drive-0708"
