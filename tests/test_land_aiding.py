@@ -277,3 +277,34 @@ def test_nhc_and_odometer_shrink_the_60s_outage_error(drive_factory):
     assert not la_off["nhc"] and la_nhc["nhc"] and la_odo["nhc"] and la_odo["odometer"]  # auto: land vehicle
     assert rms["nhc"] <= 0.7 * rms["off"], rms
     assert rms["odo"] <= 0.7 * rms["nhc"], rms
+
+
+def test_smoother_takes_the_land_factors_and_flags_the_standstills(drive_factory):
+    from bins500_graph.filter.forward import run_forward
+    from bins500_graph.prefilter.stage import clean_imu
+    from bins500_graph.smoother import smooth
+    from bins500_graph.smoother.initial import forward_initial
+
+    rec = drive_factory("demo", **STOP_DRIVE)
+    imu = clean_imu(rec)
+    fwd = run_forward(rec, None, imu=imu)
+    initial = forward_initial(fwd)
+    assert "mount_pitch" in initial.attrs and "odometer_scale" in initial.attrs  # the forward run's final estimates
+    sm = smooth(rec, imu, initial, None)
+    land = sm.info["land"]
+    assert land["nhc"] and land["odometer"] and land["n_nhc"] > 100 and land["n_odometer"] > 100
+    assert land["n_standstills"] >= 1 and land["n_zero_velocity"] > 0
+    notes = sm.flags[(sm.flags["kind"] == "standstill") & (sm.flags["severity"] == "note")]
+    assert int(notes["count"].sum()) == land["n_standstills"]
+    # the smoothed reference point moves along the vehicle's x axis: its lateral velocity (the IMU's plus the
+    # yaw rate times the reference point's x lever, -1.3 m) at the NHC's noise or below
+    tr = sm.trajectory
+    R_nb = rpy_to_R(tr["roll"].to_numpy(), tr["pitch"].to_numpy(), tr["heading"].to_numpy())
+    v_b = np.einsum("kji,kj->ki", R_nb, tr[["vel_n", "vel_e", "vel_d"]].to_numpy())
+    R_vb = np.asarray(rec.meta.installation.R_vb)
+    v_v = v_b @ R_vb.T
+    yaw_rate = np.gradient(np.unwrap(tr["heading"].to_numpy()), tr.index.to_numpy(float))
+    l_v = R_vb @ np.asarray(rec.meta.installation.lever_imu_to_vehicle_ref_b)
+    lateral_ref = v_v[:, 1] + yaw_rate * l_v[0]
+    moving = v_v[:, 0] > 3.0
+    assert np.sqrt(np.mean(lateral_ref[moving] ** 2)) < 0.05

@@ -101,7 +101,8 @@ def _solver_flags(sol, regularised: Mapping[int, float], t_kf: np.ndarray, inter
 
 
 def smoother_flags(residuals: Mapping[str, np.ndarray], gnss_times: Mapping[str, np.ndarray], t_kf: np.ndarray,
-                   imu: CleanImu, rec: Recording, *, kernel: str, threshold: float) -> pd.DataFrame:
+                   imu: CleanImu, rec: Recording, *, kernel: str, threshold: float,
+                   standstills: Any = None) -> pd.DataFrame:
     """Flagged segments of a smoothed run (vectorised).
 
     Rows: the prefilter's findings (the fault table of the :class:`~bins500_graph.prefilter.stage.CleanImu`
@@ -111,14 +112,16 @@ def smoother_flags(residuals: Mapping[str, np.ndarray], gnss_times: Mapping[str,
     above :data:`SMOOTHER_FLAG_SIGMA`: kind ``gnss_position_downweighted`` / ``gnss_velocity_downweighted``),
     and IMU factors with a whitened residual norm above :data:`SMOOTHER_IMU_FLAG_SIGMA` (kind
     ``imu_factor_residual``, the interval between two keyframes); the factor flags are widened by
-    :data:`SMOOTHER_FLAG_PAD_S`.
+    :data:`SMOOTHER_FLAG_PAD_S`.  ``standstills`` (k, 2) [s]: the standstills that got zero-velocity
+    factors (``standstill`` notes).
     """
 
     t_kf = np.asarray(t_kf, float)
     t_end = float(t_kf[-1]) if len(t_kf) else 0.0
     dt_nom = imu.recorded_interval_s or imu.interval_s
     base = build_flags(t_end_s=t_end, dt_nom_s=float(dt_nom), prefilter_faults=imu.faults,
-                       repairs=(rec.meta.source or {}).get("repairs"), degraded_pad_s=SMOOTHER_FAULT_PAD_S)
+                       repairs=(rec.meta.source or {}).get("repairs"), degraded_pad_s=SMOOTHER_FAULT_PAD_S,
+                       standstills=standstills)
     parts = [base]
     for kind in ("gnss_position", "gnss_velocity"):
         r = residuals.get(kind)
@@ -264,7 +267,8 @@ def smooth(rec: Recording, imu: CleanImu, initial: pd.DataFrame, config: Mapping
     resid = _whitened_residuals(sg.keepalive, sg.factor_types, values)
     chi2 = {k: {"chi2": float(np.sum(v ** 2)), "n": int(v.size)} for k, v in resid.items()}
     flags = smoother_flags(resid, {k: np.asarray(v, float) for k, v in sg.gnss_times.items()}, sg.t_kf, imu, rec,
-                           kernel=settings.gnss.robust_kernel, threshold=float(settings.gnss.robust_threshold))
+                           kernel=settings.gnss.robust_kernel, threshold=float(settings.gnss.robust_threshold),
+                           standstills=sg.info.get("land", {}).get("standstill_segments_s"))
     solver_flags = _solver_flags(sol, regularised, sg.t_kf, float(settings.keyframe_interval_s))
     if extra_flags is not None and len(extra_flags):
         solver_flags = pd.concat([solver_flags, extra_flags], ignore_index=True)

@@ -420,8 +420,8 @@ def build_graph(rec: Recording, imu: CleanImu, initial: pd.DataFrame, settings: 
                     break
 
     land_info = add_land_factors(add, rec, imu, initial, settings, t_kf, kf_idx, R_eb, v_e, fine_s)
-    n_zupt += land_info.pop("n_zero_velocity")
-    n_zrot += land_info.pop("n_zero_rotation")
+    n_zupt += land_info["n_zero_velocity"]
+    n_zrot += land_info["n_zero_rotation"]
 
     info = {"n_keyframes": n_kf, "n_imu_samples": len(t), "n_gnss_position": n_pos, "n_gnss_velocity": n_vel,
             "n_zero_velocity": n_zupt, "n_zero_rotation": n_zrot, "land": land_info, "known_position": known, "n_factors": graph.size(),

@@ -71,13 +71,15 @@ def _huber(noise: gtsam.noiseModel.Base, threshold: float) -> gtsam.noiseModel.B
 def add_land_factors(add: Callable[[Any, str], None], rec: Recording, imu: CleanImu, initial: pd.DataFrame,
                      settings: SmootherSettings, t_kf: np.ndarray, kf_idx: np.ndarray, R_eb: np.ndarray,
                      v_e: np.ndarray, fine_s: float | None) -> dict[str, Any]:
-    """Add the land-vehicle factors (module docstring) through ``add(factor, kind)``; returns their counts.
+    """Add the land-vehicle factors (module docstring) through ``add(factor, kind)``; returns their counts and
+    the standstills that got factors (``standstill_segments_s``, the smoother's flag-table notes).
 
     ``R_eb`` (N, 3, 3), ``v_e`` (N, 3): the initial attitude and ECEF velocity at the keyframes ``t_kf`` (N,)
     (IMU boundaries ``kf_idx``); ``fine_s``: the alignment standstill from the start [s] (its own factors).
     """
     land = settings.land
-    counts = {"n_nhc": 0, "n_odometer": 0, "n_zero_velocity": 0, "n_zero_rotation": 0, "n_standstills": 0}
+    counts = {"n_nhc": 0, "n_odometer": 0, "n_zero_velocity": 0, "n_zero_rotation": 0, "n_standstills": 0,
+              "standstill_segments_s": []}
     if land is None or len(t_kf) < 2:
         return counts
     inst = rec.meta.installation
@@ -147,6 +149,7 @@ def add_land_factors(add: Callable[[Any, str], None], rec: Recording, imu: Clean
         if not len(ks):
             continue
         counts["n_standstills"] += 1
+        counts["standstill_segments_s"].append([float(a), float(b)])
         for k in ks:
             add(make_zero_velocity_factor(KEYS_PER_KEYFRAME * k + 1, fz.zupt_sd_mps), "zero_velocity")
             counts["n_zero_velocity"] += 1
