@@ -295,3 +295,38 @@ def test_causal_predictor_and_config():
     assert PrefilterSettings.from_section({"spike_threshold_sigma": 6}).spike_threshold_sigma == 6.0
     with pytest.raises(Bins500Error, match="smoothing_cutoff_hz"):
         prefilter(imu, None, {"smoothing_order": 2, "smoothing_cutoff_hz": 800.0})
+
+
+def test_heavy_tailed_noise_raises_the_threshold_and_keeps_real_spikes():
+    """Residuals with a heavier tail than Gaussian (a low-cost unit in motion: vibration; the real rtklib
+    drive has 5-10 times the Gaussian fraction beyond 3 sigma) flag hundreds of samples of genuine motion
+    at the fixed 5.5 sigma (456 on that drive); the threshold from the channel's own tail
+    (:func:`bins500_graph.prefilter.spikes.spike_threshold`) keeps the Gaussian false-alarm rate and still
+    finds spikes far beyond the noise.  Laplace noise of the same variance: its tail beyond 5.5 sigma
+    holds exp(-5.5 sqrt 2) = 4e-4 of the samples, 10,000 times the Gaussian 4e-8."""
+    n = 100_000
+    imu, _, _ = car_like(n, seed=12, noise=False)
+    rng = np.random.default_rng(13)
+    bad = imu.copy()
+    for c in DTHETA_COLUMNS + DV_COLUMNS:
+        bad[c] = bad[c].to_numpy() + rng.laplace(0.0, SD[c] / math.sqrt(2.0), n)
+    idx = np.arange(500, n - 500, 5000)  # 20 spikes of 40 sigma on gyro x
+    values = bad["dtheta_x"].to_numpy().copy()
+    values[idx] += 40.0 * SD["dtheta_x"]
+    bad["dtheta_x"] = values
+    res = prefilter(bad, None, NO_CAL)
+    spikes = res.faults[res.faults["kind"] == "spike"]
+    ch = res.stats["channels"]
+    # Laplace: f3 = exp(-3 sqrt 2) = 0.0144 (5.3 x Gaussian), tail slope 1 / sqrt 2 per sigma: threshold
+    # 3 + ln(f3 / alpha) / sqrt 2 = 12.1 sigma (the MAD sigma of a Laplace is 0.98 of its sd)
+    for name in ("gyro_y", "accel_z"):
+        assert 4.0 < ch[name]["tail_ratio_3sigma"] < 8.0
+        assert 10.0 < ch[name]["threshold_sigma"] < 15.0
+    false = spikes[~((spikes["sensor"] == "gyro") & (spikes["axis"] == "x"))]
+    assert len(false) <= 5  # fixed 5.5 sigma: about 4e-4 x 500,000 = 200
+    t_inj = bad.index.to_numpy()[idx]
+    found = spikes[(spikes["sensor"] == "gyro") & (spikes["axis"] == "x")]["t_s"].to_numpy()
+    assert np.all(np.min(np.abs(found[None, :] - t_inj[:, None]), axis=1) < 0.1 * DT)
+    # Gaussian noise keeps the configured threshold
+    gauss = prefilter(car_like(n, seed=12)[0], None, NO_CAL)
+    assert all(c["threshold_sigma"] == 5.5 for c in gauss.stats["channels"].values())

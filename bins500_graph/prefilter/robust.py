@@ -91,7 +91,7 @@ from bins500_graph.prefilter.noise import block_sigmas, detect_quantum, measured
 from bins500_graph.prefilter.predictor import predictor_weights, residuals_and_blocks
 from bins500_graph.prefilter.smoothing import (NO_SMOOTHING, butterworth_sos, smooth_channel, smoothing_response,
                                                unit_initial_state)
-from bins500_graph.prefilter.spikes import spikes_causal, spikes_two_sided, tail_count
+from bins500_graph.prefilter.spikes import spike_threshold, spikes_causal, spikes_two_sided, tail_count
 
 __all__ = ["CHANNELS", "PrefilterResult", "prefilter"]
 
@@ -190,15 +190,16 @@ class _ChannelCheck:
             check_ch[max(0, s - radius):s + length + radius] = False
             r[max(0, s - radius):s + length + radius] = np.nan
 
-        # 3. spikes: detect and repair
+        # 3. spikes: detect and repair, at the threshold the channel's own residual tail calls for
+        thr, tail = spike_threshold(r, sig_local, block, cfg.spike_threshold_sigma)
         cap = max(16, n // 20)
         sp_idx = np.empty(cap, dtype=np.int64)
         sp_z = np.empty(cap)
         if cfg.predictor == "two_sided":
-            nsp = spikes_two_sided(y, r, check_ch, self.offsets, self.weights, sig_local, block, cfg.spike_threshold_sigma,
+            nsp = spikes_two_sided(y, r, check_ch, self.offsets, self.weights, sig_local, block, thr,
                                    cfg.max_passes, cfg.repair_spikes, sp_idx, sp_z)
         else:
-            nsp = spikes_causal(y, check_ch, self.offsets, self.weights, sig_local, block, cfg.spike_threshold_sigma,
+            nsp = spikes_causal(y, check_ch, self.offsets, self.weights, sig_local, block, thr,
                                 cfg.repair_spikes, sp_idx, sp_z)
         if nsp > cap:
             log.warning("prefilter: %s %s: %d spikes, only the first %d logged", sensor, axis, nsp, cap)
@@ -213,7 +214,7 @@ class _ChannelCheck:
         y = self.smooth(y)
         sig_raw = measured_noise(sig_floored, res_to_raw)
         return y, rows, {"noise_sd_per_sample": sig_raw, "noise_density_per_rts": sig_raw / math.sqrt(self.dt_nom),
-                         "quantum": quantum, "spikes": int(nsp)}, n_ok, n_over3
+                         "quantum": quantum, "spikes": int(nsp), "threshold_sigma": thr, **tail}, n_ok, n_over3
 
 
 # ----------------------------------------------------------------------------------------------

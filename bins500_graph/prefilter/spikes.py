@@ -13,14 +13,18 @@ References
 Chernodarov, A. V. et al. Semi-natural testing of the software of the BINS-500 inertial-satellite
 navigation system (``shared/seed``), section 2, and its references [4] and [6] on robust digital
 filtering and fault localisation.
+Resnick, S. I. (2007). *Heavy-Tail Phenomena*. Springer, section 4.4 (tail estimation from exceedances;
+the exponential tail here is the simplest such model).
 """
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numba import njit
 
-__all__ = ["spikes_causal", "spikes_two_sided", "tail_count"]
+__all__ = ["spike_threshold", "spikes_causal", "spikes_two_sided", "tail_count"]
 
 
 @njit(cache=True)
@@ -183,3 +187,40 @@ def tail_count(r, sig_blk, block, level):
                 if v > limit:
                     n_over += 1
     return n_ok, n_over
+
+
+#: the residual tail is called heavier than Gaussian when the fraction beyond 3 sigma exceeds the
+#: Gaussian one this many times, with at least TAIL_MIN_COUNT residuals beyond 3 sigma
+TAIL_RATIO_HEAVY = 2.0
+TAIL_MIN_COUNT = 20
+
+
+def spike_threshold(r: np.ndarray, sig_local: np.ndarray, block: int, threshold: float) -> tuple[float, dict]:
+    """The spike threshold [normalised sigma] of one channel: ``threshold`` where its residuals are
+    Gaussian, higher where their tail is heavier, so that the false-alarm rate per sample stays the
+    Gaussian one at ``threshold``.
+
+    A chi-square check is designed for Gaussian residuals.  In motion the residuals of a low-cost unit
+    are not (vibration, rate-dependent errors: a real MEMS car drive has 6 times the Gaussian fraction
+    beyond 3 sigma), and a fixed threshold flags hundreds of samples of genuine motion as spikes.  The
+    fractions ``f3``, ``f4`` of residuals beyond 3 and 4 sigma give an exponential tail
+    ``P(|z| > x) = f3 exp(-(x - 3) / lam)``, ``lam = 1 / ln(f3 / f4)``; the threshold is where that tail
+    equals the Gaussian false-alarm rate ``alpha = erfc(threshold / sqrt 2)``:
+    ``x = 3 + lam ln(f3 / alpha)``, never below ``threshold``.  Applied when ``f3`` exceeds the Gaussian
+    fraction :data:`TAIL_RATIO_HEAVY` times (on at least :data:`TAIL_MIN_COUNT` residuals); Gaussian
+    noise (the simulator's) keeps ``threshold``.  Returns ``(threshold, stats)``."""
+    n_ok, n3 = tail_count(r, sig_local, block, 3.0)
+    _, n4 = tail_count(r, sig_local, block, 4.0)
+    _, n_thr = tail_count(r, sig_local, block, threshold)
+    # the band below the threshold: genuine spikes beyond it do not make the tail look heavy
+    n3, n4 = n3 - n_thr, n4 - n_thr
+    p3 = math.erfc(3.0 / math.sqrt(2.0)) - math.erfc(threshold / math.sqrt(2.0))
+    ratio = n3 / (p3 * n_ok) if n_ok else float("nan")
+    stats = {"tail_ratio_3sigma": float(ratio)}
+    if not n_ok or n3 < TAIL_MIN_COUNT or ratio < TAIL_RATIO_HEAVY:
+        return float(threshold), stats
+    f3, f4 = n3 / n_ok, max(n4, 0.5) / n_ok  # band fractions: the tail slope between 3 and 4 sigma
+    lam = 1.0 / math.log(max(f3 / f4, 1.0 + 1e-9))
+    alpha = math.erfc(threshold / math.sqrt(2.0))
+    x = 3.0 + lam * math.log(f3 / alpha)
+    return float(max(threshold, x)), stats
