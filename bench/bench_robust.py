@@ -49,9 +49,14 @@ OUT = HERE / "out"
 OUTAGE_S, PERIOD_S = 15.0, 60.0
 AIDED_SETTLE_S = 60.0
 MOVING_MPS = 2.0
-#: name -> configuration overrides on top of the package defaults
-RTKLIB_VARIANTS = (("default", {}),
-                   ("default, prefilter off", {"prefilter": {"enabled": False}}))
+TUNED = HERE / "rtklib_filter.yaml"
+#: name -> (configuration file or None = the package defaults, overrides); the tuned ones as bench_kfgins.py
+#: runs them (positions only)
+RTKLIB_VARIANTS = (("default", None, {}),
+                   ("default, prefilter off", None, {"prefilter": {"enabled": False}}),
+                   ("tuned", TUNED, {"filter": {"gnss": {"use_velocity": False}}}),
+                   ("tuned, prefilter off", TUNED, {"filter": {"gnss": {"use_velocity": False}},
+                                                    "prefilter": {"enabled": False}}))
 
 
 def _bins500(*args: str) -> None:
@@ -73,7 +78,7 @@ def _counts(res) -> dict:
             "prefilter_faults": {k: int(v) for k, v in (res.info.get("prefilter_faults") or {}).items() if v}}
 
 
-def rtklib(data: Path, work: Path) -> dict:
+def rtklib(data: Path, work: Path, only: list[str] | None = None) -> dict:
     rec_path = work / "drive0708.mcap"
     _bins500("import", "rtklib", "--imu", str(data / "imu_1934.csv"), "--imu-tag", str(data / "imu_1934.csv.tag"),
              "--gnss", str(data / "gnss_1934_sf.pos"), "--installation",
@@ -81,9 +86,11 @@ def rtklib(data: Path, work: Path) -> dict:
     rec = read_recording(rec_path)
     lever_b = np.asarray(rec.meta.installation.lever_imu_to_ant_b, float)
     out = {}
-    for name, over in RTKLIB_VARIANTS:
-        cfg = load_config(None, overrides=over) if over else load_config(None)
-        row: dict = {"overrides": over}
+    for name, path, over in RTKLIB_VARIANTS:
+        if only and name not in only:
+            continue
+        cfg = load_config(path, overrides=over) if over else load_config(path)
+        row: dict = {"config": str(path.relative_to(ROOT)) if path else "package defaults", "overrides": over}
         try:
             t0 = time.perf_counter()
             res = run_forward(rec, cfg)
@@ -168,16 +175,19 @@ def main() -> int:
     p.add_argument("--label", default="after")
     p.add_argument("--data", type=Path, default=Path("/work/shared/data/rtklib-drive-0708"))
     p.add_argument("--only", choices=("rtklib", "onav"))
+    p.add_argument("--variant", action="append", help="rtklib variants to run (default: all)")
     args = p.parse_args()
     work = Path(os.environ.get("TMPDIR", "/tmp")) / f"bins500_bench_robust_{args.label}"
     work.mkdir(parents=True, exist_ok=True)
     OUT.mkdir(parents=True, exist_ok=True)
     result = {"label": args.label, "machine": machine(), "package": str(Path(sys.modules["bins500_graph"].__file__).parent)}
     if args.only in (None, "rtklib") and (args.data / "imu_1934.csv").exists():
-        result["rtklib-drive-0708"] = rtklib(args.data, work)
+        result["rtklib-drive-0708"] = rtklib(args.data, work, args.variant)
     if args.only in (None, "onav"):
         result["onav"] = onav_hill(work)
-    atomic_write_text(OUT / f"robust_{args.label}.json", json.dumps(result, indent=2, default=str) + "\n")
+    tag = "" if not args.variant and not args.only else "_" + (args.only or "") + "_".join(
+        v.replace(", ", "_").replace(" ", "_") for v in (args.variant or []))
+    atomic_write_text(OUT / f"robust_{args.label}{tag}.json", json.dumps(result, indent=2, default=str) + "\n")
     return 0
 
 
