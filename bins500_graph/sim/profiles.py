@@ -41,6 +41,14 @@ A profile is a deterministic sequence of manoeuvres drawn from the seed (:func:`
     alignment from the course has to handle; the recording's vehicle is ``pedestrian``
     (:data:`PROFILE_VEHICLE`), so the filter does not know that the heading follows the course.
 
+``spin``
+    Standstill for ``align_s`` (default 120 s), then turns in place (a turntable, a tracked vehicle):
+    full turns at 0.3 rad/s, alternately clockwise and counter-clockwise, with 20 s pauses; default 600 s.
+``hills``
+    Standstill for ``align_s`` (default 120 s), then a road at 15 m/s over hills of 8 % grade (up and
+    down, 20 s holds, 40 s level between them); default 900 s.  The calibration planner's manoeuvres
+    (:mod:`bins500_graph.calibration.planner`) are ``figure8``, ``static`` (a stop), ``spin`` and ``hills``.
+
 ``duration_s`` lengthens a profile (the driving pattern repeats, with new random parameters from
 the same seeded stream) or cuts it (the recording then ends mid-manoeuvre).
 
@@ -59,11 +67,12 @@ import numpy as np
 
 from bins500_graph.base.errors import Bins500Error
 
-PROFILES = ("demo", "figure8", "straight", "static", "sine", "walk")
+PROFILES = ("demo", "figure8", "straight", "static", "sine", "walk", "spin", "hills")
 # default total duration and standstill for alignment [s]
 DEFAULT_DURATION_S = {"demo": 1800.0, "figure8": 600.0, "straight": 1800.0, "static": 7200.0, "sine": 2400.0,
-                      "walk": 600.0}
-DEFAULT_ALIGN_S = {"demo": 600.0, "figure8": 120.0, "straight": 300.0, "static": 600.0, "sine": 0.0, "walk": 5.0}
+                      "walk": 600.0, "spin": 600.0, "hills": 900.0}
+DEFAULT_ALIGN_S = {"demo": 600.0, "figure8": 120.0, "straight": 300.0, "static": 600.0, "sine": 0.0, "walk": 5.0,
+                   "spin": 120.0, "hills": 120.0}
 #: what carries the IMU in each profile (the recording's ``installation.vehicle``); "land" where not listed
 PROFILE_VEHICLE = {"walk": "pedestrian"}
 # the walk profile: mean speed and its range, speed changes, turn rate, legs and stops
@@ -369,6 +378,29 @@ def _walk_pattern(plan: _Planner, rng: np.random.Generator, end_s: float) -> Non
                   ramp_s=1.0)
 
 
+def _spin_pattern(plan: _Planner, end_s: float, rate_rps: float = 0.3, ramp_s: float = 3.0,
+                  pause_s: float = 20.0) -> None:
+    """Turns in place: full turns at ``rate_rps``, alternating direction, ``pause_s`` between them."""
+    turn_s = 2.0 * np.pi / rate_rps  # mid-transition to mid-transition: exactly one turn
+    sign = 1.0
+    while plan.t < end_s:
+        plan.yaw_rate.append((plan.t, ramp_s, sign * rate_rps))
+        plan.yaw_rate.append((plan.t + turn_s, ramp_s, -sign * rate_rps))
+        plan.log.append({"kind": "spin", "t_s": plan.t, "direction": "right" if sign > 0 else "left"})
+        plan.t += turn_s + ramp_s + pause_s
+        sign = -sign
+
+
+def _hills_pattern(plan: _Planner, end_s: float, speed_mps: float = 15.0, grade: float = 0.08) -> None:
+    """Hills of ``grade``, up then down, at a constant speed."""
+    plan.change_speed(speed_mps, 1.0)
+    sign = 1.0
+    while plan.t < end_s:
+        plan.cruise(40.0)
+        plan.hill(sign * grade, 20.0)
+        sign = -sign
+
+
 def _demo_outages(rng: np.random.Generator, align_s: float, duration_s: float) -> list:
     """Urban GNSS outages of 10-60 s after alignment, about one per 200 s of driving, not overlapping."""
     drive_s = duration_s - align_s
@@ -391,7 +423,7 @@ def build_profile(name: str, *, duration_s: float | None = None, align_s: float 
 
     Parameters
     ----------
-    name : {"demo", "figure8", "straight", "static", "sine", "walk"}
+    name : {"demo", "figure8", "straight", "static", "sine", "walk", "spin", "hills"}
     duration_s : float, optional
         Total duration [s]; default per profile (:data:`DEFAULT_DURATION_S`).
     align_s : float, optional
@@ -430,6 +462,10 @@ def build_profile(name: str, *, duration_s: float | None = None, align_s: float 
         _sine_pattern(plan, duration)
     elif name == "walk":
         _walk_pattern(plan, rng, duration)
+    elif name == "spin":
+        _spin_pattern(plan, duration)
+    elif name == "hills":
+        _hills_pattern(plan, duration)
     accel, yaw_rate, pitch = plan.signals()
     return Profile(name=name, duration_s=duration, align_s=align, accel=accel, yaw_rate=yaw_rate,
                    pitch=pitch, heading0=heading0, gnss_outages_s=outages, manoeuvres=plan.log)

@@ -50,6 +50,8 @@ Groves, P. D. (2013), chapters 4 (sensor errors), 5 (mechanization), 9 (GNSS).
 
 from __future__ import annotations
 
+import dataclasses
+
 import datetime as _dt
 import logging
 import time
@@ -121,7 +123,7 @@ def simulate(profile: str = "demo", *, duration_s: float | None = None, align_s:
              imu_rate_hz: float = 1000.0, gnss_rate_hz: float = 1.0,
              origin_lla_deg: tuple[float, float, float] | None = None, seed: int = 0,
              ideal: bool = False, sensor: str = "bins500", truth_rate_hz: float = 100.0,
-             unit_seed: int | None = None) -> Recording:
+             unit_seed: int | None = None, temp_offset_c: float = 0.0) -> Recording:
     """Simulate a drive (see the module docstring for what the recording holds).
 
     Parameters
@@ -143,6 +145,9 @@ def simulate(profile: str = "demo", *, duration_s: float | None = None, align_s:
         Draws the unit's residual calibration from this seed instead of ``seed``: drives with the
         same ``unit_seed`` and different ``seed`` are the same unit (same true calibration) with
         new manoeuvres, noise, temperature ripple and GNSS errors.  ``None`` (default): ``seed``.
+    temp_offset_c : float
+        Added to the preset's temperature law [deg C] (drives of one unit on a cold and a hot day:
+        the thermal coefficients act through ``T - temp_ref_c``).
 
     Returns
     -------
@@ -185,6 +190,9 @@ def simulate(profile: str = "demo", *, duration_s: float | None = None, align_s:
     # ---- calibration: factory snapshot and the unit's true total parameters
     factory = load_calibration(preset.factory_calibration_path())
     temperature = _sensors.TemperatureProfile.from_preset(preset, rngs["temperature"])
+    if temp_offset_c:
+        temperature = dataclasses.replace(temperature, start_c=temperature.start_c + float(temp_offset_c),
+                                          end_c=temperature.end_c + float(temp_offset_c))
     temp_imu = temperature.temp_c(t_imu)
     model = str(factory.provenance.get("unit_model", preset.model))
     sim_provenance = {"kind": "simulated", "unit_model": model,

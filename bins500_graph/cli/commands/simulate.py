@@ -47,7 +47,7 @@ def _json_ready(obj: Any) -> Any:
 def run(profile: str = "demo", duration: float | None = None, align_s: float | None = None,
         imu_rate: float = 1000.0, gnss_rate: float = 1.0, origin: str | None = None, seed: int = 0,
         ideal: bool = False, sensor: str = "bins500", output: Path | str = "sim.mcap",
-        json_out: bool = False) -> dict[str, Any]:
+        json_out: bool = False, unit_seed: int | None = None, temp_offset: float = 0.0) -> dict[str, Any]:
     """Simulate, write ``output`` (overwriting: the user named it), print a summary or the info JSON.
 
     Returns the :func:`bins500_graph.io.mcap.info.read_info` dictionary of the written file.
@@ -58,7 +58,8 @@ def run(profile: str = "demo", duration: float | None = None, align_s: float | N
     if output.exists() and output.is_dir():
         raise Bins500Error("output is a folder, expected a .mcap file path", output)
     rec = simulate(profile, duration_s=duration, align_s=align_s, imu_rate_hz=imu_rate, gnss_rate_hz=gnss_rate,
-                   origin_lla_deg=origin_lla, seed=seed, ideal=ideal, sensor=sensor)
+                   origin_lla_deg=origin_lla, seed=seed, ideal=ideal, sensor=sensor,
+                   unit_seed=unit_seed, temp_offset_c=temp_offset)
     write_recording(output, rec, overwrite=True)
     info = read_info(output)
     if json_out:
