@@ -63,7 +63,7 @@ from bins500_graph.base.units import MPS2_TO_MG, RPS_TO_DPH
 from bins500_graph.calibration.compose import compose_triad, refine_calibration
 from bins500_graph.calibration.model import Calibration
 from bins500_graph.calibration.observability import GatingRule, Verdict, gate, not_estimated
-from bins500_graph.calibration.posterior import BIAS_NAMES, BIAS_TO_HUMAN, bias_mean_sd, joint_posterior
+from bins500_graph.calibration.posterior import BIAS_NAMES, BIAS_TO_HUMAN, bias_mean_sd, posterior_blocks
 from bins500_graph.config.smoother import SmootherPriorSettings, SmootherSettings
 from bins500_graph.calibration.file import PARAMETER_NAMES, flat_parameters, new_provenance
 from bins500_graph.config import load_config
@@ -96,6 +96,9 @@ class CalibrationRun:
         unit of each name
     timing_s : dict  prefilter, forward, smoother, posterior [s]
     info : dict  t_nav_start_s, drive length, bias flatness, gate thresholds
+    first_covariance : (n, n) ndarray  the same posterior for the bias of the first keyframe (the variable
+        of the bias prior; the joint calibration takes the drive's information from it)
+    first_estimate : (n,) ndarray  the first keyframe's bias and the corrections, unit of each name
     """
 
     forward: Any
@@ -107,9 +110,11 @@ class CalibrationRun:
     joint_covariance: np.ndarray
     timing_s: dict[str, float] = field(default_factory=dict)
     info: dict[str, Any] = field(default_factory=dict)
+    first_covariance: np.ndarray | None = None
+    first_estimate: np.ndarray | None = None
 
 
-def _bias_prior_sd(factory: Calibration, prior: SmootherPriorSettings) -> np.ndarray:
+def bias_prior_sd(factory: Calibration, prior: SmootherPriorSettings) -> np.ndarray:
     """Prior sigma of each residual bias (in the unit of its name): the factory file's, else the smoother default."""
     default = {"gyro": prior.gyro_bias_sd_rps * RPS_TO_DPH, "accel": prior.accel_bias_sd_mps2 * MPS2_TO_MG}
     out = []
@@ -175,11 +180,12 @@ def calibrate(rec: Recording, factory: Calibration, config: Mapping[str, Any] | 
 
     t0 = time.perf_counter()
     settings = SmootherSettings.from_config(cfg)
-    names, cov = joint_posterior(rec, imu, sm, settings, factory, gnss_mask=gnss_mask)
+    names, blocks = posterior_blocks(rec, imu, sm, settings, factory, gnss_mask=gnss_mask)
+    cov = blocks["mid"]
     timing["posterior"] = time.perf_counter() - t0
     co = settings.calibration_output
     rule = GatingRule.from_settings(co)
-    bias_prior = _bias_prior_sd(factory, settings.prior)
+    bias_prior = bias_prior_sd(factory, settings.prior)
     calib_prior = sm.calibration["prior_sd"].to_numpy(float)
 
     # estimates in the unit of the names: bias = mean of the history, corrections from the smoother
@@ -249,5 +255,10 @@ def calibrate(rec: Recording, factory: Calibration, config: Mapping[str, Any] | 
     info = {"t_nav_start_s": fwd.t_nav_start_s, "drive_s": drive_s, "bias_flatness_human": dict(zip(
         BIAS_NAMES, (flatness * BIAS_TO_HUMAN).tolist())), "bias_wander_sd": wander,
         "gate": dataclasses.asdict(rule), "n_estimated": len(names), "n_observable": n_obs}
+    info["bias_prior_sd"] = bias_prior.tolist()
+    info["calibration_prior_sd"] = calib_prior.tolist()
+    first = np.concatenate([np.array([bias_tab[n.rsplit('_', 1)[0]].to_numpy(float)[0] for n in BIAS_NAMES])
+                            * BIAS_TO_HUMAN, np.array([estimate[n] for n in names[6:]])])
     return CalibrationRun(forward=fwd, smoothed=sm, refined=refined, table=table, verdicts=verdicts,
-                          joint_names=tuple(names), joint_covariance=cov, timing_s=timing, info=info)
+                          joint_names=tuple(names), joint_covariance=cov, timing_s=timing, info=info,
+                          first_covariance=blocks["first"], first_estimate=first)

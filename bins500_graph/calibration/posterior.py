@@ -51,42 +51,66 @@ def joint_posterior(rec: Recording, imu: CleanImu, smoothed, settings: SmootherS
     names : tuple of str  ``BIAS_NAMES`` + the smoother's calibration parameter names
     covariance : (n, n) ndarray  in the unit of each name
     """
+    names, blocks = posterior_blocks(rec, imu, smoothed, settings, calibration, gnss_mask=gnss_mask)
+    return names, blocks["mid"]
 
-    init = smoothed.trajectory[list(NAV_COLUMNS)].copy()
-    for col in smoothed.bias.columns:
-        if not col.startswith("sd_"):
-            init[col] = smoothed.bias[col].to_numpy()
+
+def posterior_blocks(rec: Recording, imu: CleanImu, smoothed, settings: SmootherSettings,
+                     calibration: Calibration, *, gnss_mask: np.ndarray | None = None,
+                     values_initial: bool = False):
+    """The joint posterior of (bias, calibration) at the mid-drive keyframe and at the first keyframe.
+
+    ``blocks["mid"]`` is the covariance :func:`joint_posterior` returns; ``blocks["first"]`` the same
+    for the bias of the first keyframe, the variable that carries the bias prior, so that the drive's
+    own information on (bias, calibration) is ``inv(first) - diag(prior^-2)`` exactly (the priors touch
+    only those variables: a Schur complement onto them keeps the prior's information unchanged;
+    :mod:`bins500_graph.calibration.joint`).  ``values_initial``: linearise at the graph's initial
+    values (the planner's noise-free trajectory; ``smoothed`` is then the initial trajectory table with
+    its bias columns, and the calibration is zero).
+    """
+    if values_initial:
+        init = smoothed
+    else:
+        init = smoothed.trajectory[list(NAV_COLUMNS)].copy()
+        for col in smoothed.bias.columns:
+            if not col.startswith("sd_"):
+                init[col] = smoothed.bias[col].to_numpy()
     sg = build_graph(rec, imu, init, settings, calibration, gnss_mask=gnss_mask)
     t_kf = np.asarray(sg.t_kf, float)
-    if len(t_kf) != len(smoothed.trajectory) or not np.allclose(t_kf, smoothed.trajectory.index.to_numpy(float),
-                                                                 atol=1e-9):
-        raise Bins500Error("joint posterior: rebuilt graph has other keyframes than the smoothed result")
     values = sg.values
     cs = sg.calib_state
     nc = cs.size
-    if sg.calib_key is not None:
-        values.update(sg.calib_key, np.asarray(smoothed.calibration["estimate_si"].to_numpy(float)))
+    if not values_initial:
+        if len(t_kf) != len(smoothed.trajectory) or not np.allclose(
+                t_kf, smoothed.trajectory.index.to_numpy(float), atol=1e-9):
+            raise Bins500Error("joint posterior: rebuilt graph has other keyframes than the smoothed result")
+        if sg.calib_key is not None:
+            values.update(sg.calib_key, np.asarray(smoothed.calibration["estimate_si"].to_numpy(float)))
     layout = KeyLayout.from_values(values)
     A, _ = whitened_system(sg.graph, values, layout)
     marg = ChainArrowSystem(None, len(t_kf), nc, jacobian=A).marginals()
-    k = len(t_kf) // 2
     perm = np.array([3, 4, 5, 0, 1, 2])  # gtsam bias [acc; gyro] -> [gyro; acc]
-    P_bb = marg.keyframe[k][9:15, 9:15][np.ix_(perm, perm)]
-    n = 6 + nc
-    cov = np.zeros((n, n))
-    cov[:6, :6] = P_bb
-    if nc:
-        P_bc = marg.keyframe_calibration[k][9:15, :][perm]
-        cov[:6, 6:] = P_bc
-        cov[6:, :6] = P_bc.T
-        cov[6:, 6:] = marg.calibration
+    scale = np.concatenate([BIAS_TO_HUMAN, cs.to_human])
+    out = {}
+    for label, k in (("mid", len(t_kf) // 2), ("first", 0)):
+        P_bb = marg.keyframe[k][9:15, 9:15][np.ix_(perm, perm)]
+        n = 6 + nc
+        cov = np.zeros((n, n))
+        cov[:6, :6] = P_bb
+        if nc:
+            P_bc = marg.keyframe_calibration[k][9:15, :][perm]
+            cov[:6, 6:] = P_bc
+            cov[6:, :6] = P_bc.T
+            cov[6:, 6:] = marg.calibration
+        out[label] = cov * scale[:, None] * scale[None, :]
+    if nc and not values_initial:
         ref = np.asarray(smoothed.calibration_covariance, float)
         if ref.shape == marg.calibration.shape and np.all(np.isfinite(ref)):
             rel = np.max(np.abs(np.sqrt(np.diag(marg.calibration)) / np.sqrt(np.diag(ref)) - 1.0))
             if rel > 0.05:
                 log.warning("joint posterior: calibration sigmas differ by %.1f %% from the smoother's", 100 * rel)
-    scale = np.concatenate([BIAS_TO_HUMAN, cs.to_human])
-    cov = cov * scale[:, None] * scale[None, :]
-    return BIAS_NAMES + tuple(cs.names), cov
-
-
+    out["prior_sd_si"] = np.asarray(sg.info["calibration_prior_sd_si"], float)
+    # sigmas of the last keyframe's rotation [rad], position [m] (body axes) and velocity [m/s] (ECEF)
+    out["last_state_sd_si"] = np.sqrt(np.clip(np.diag(marg.keyframe[-1])[:9], 0.0, None))
+    out["n_keyframes"] = len(t_kf)
+    return BIAS_NAMES + tuple(cs.names), out

@@ -11,7 +11,7 @@ import logging
 import os
 import sys
 from pathlib import Path
-from typing import Optional
+from typing import List, Optional
 
 import typer
 
@@ -116,7 +116,7 @@ def _main(verbose: bool = typer.Option(False, "--verbose", "-v", help="Log progr
 
 @app.command()
 def simulate(
-    profile: str = typer.Option("demo", help="demo, figure8, straight, static, sine or walk."),
+    profile: str = typer.Option("demo", help="demo, figure8, straight, static, sine, walk, spin or hills."),
     duration: Optional[float] = typer.Option(None, help="Total duration [s]; lengthens or cuts the profile."),
     align_s: Optional[float] = typer.Option(None, "--align-s", help="Initial standstill for alignment [s]."),
     imu_rate: float = typer.Option(1000.0, "--imu-rate", help="IMU rate [Hz]."),
@@ -127,11 +127,13 @@ def simulate(
     sensor: str = typer.Option("bins500", help="Sensor preset: bins500 (FOG), navgrade (FOG, identity factory calibration, RTK) or mems (tactical MEMS)."),
     output: Path = typer.Option(..., "-o", "--output", help="Recording to write (.mcap)."),
     json_out: bool = typer.Option(False, "--json", help="Print the recording's info as JSON."),
+    unit_seed: Optional[int] = typer.Option(None, "--unit-seed", help="Seed of the unit's true calibration (drives with one unit seed are one unit); default: --seed."),
+    temp_offset: float = typer.Option(0.0, "--temp-offset", help="Added to the preset's temperature law [deg C]."),
 ):
     """Simulate a drive with exact kinematics on the rotating WGS-84 Earth."""
     _run("simulate", profile=profile, duration=duration, align_s=align_s, imu_rate=imu_rate,
          gnss_rate=gnss_rate, origin=origin, seed=seed, ideal=ideal, sensor=sensor, output=output,
-         json_out=json_out)
+         json_out=json_out, unit_seed=unit_seed, temp_offset=temp_offset)
 
 
 @import_app.command("rtklib")
@@ -271,17 +273,46 @@ def forward(
 
 @app.command()
 def calibrate(
-    recording: Path = typer.Argument(..., help="Recording (.mcap)."),
+    recordings: List[Path] = typer.Argument(..., help="Recording(s) (.mcap); several drives of one unit give one "
+                                                      "joint calibration."),
     calib: Path = typer.Option(..., help="Factory calibration file."),
     output: Path = typer.Option(..., "-o", "--output", help="Refined calibration file to write."),
     config: Optional[Path] = typer.Option(None, help="Filter/prefilter/smoother configuration YAML."),
     force: bool = typer.Option(False, help="Overwrite an existing calibration file."),
     out: Path = typer.Option(..., "--out", help="Run folder."),
     json_out: bool = typer.Option(False, "--json", help="Print summary.json."),
+    workers: int = typer.Option(1, "--workers", min=1, help="Processes for the drives of a joint calibration."),
+    outer_iterations: int = typer.Option(1, "--outer-iterations", min=1, help="Joint calibration: passes over the drives (2: re-solve each drive primed at the joint estimate)."),
+    plan: Optional[Path] = typer.Option(None, "--plan", help="A bins500 plan run folder of this route: predicted sigmas beside the achieved ones (one recording)."),
 ):
-    """Smooth the drive and write the refined, observability-gated calibration file."""
-    _run("calibrate", recording=recording, calib=calib, output=output, config=config, force=force,
-         out=out, json_out=json_out)
+    """Smooth the drive(s) and write the refined, observability-gated calibration file (joint over several drives)."""
+    if plan is not None and len(recordings) > 1:
+        raise typer.BadParameter("--plan compares one drive with its planned route; give one recording", param_hint="--plan")
+    if len(recordings) == 1:
+        _run("calibrate", recording=recordings[0], calib=calib, output=output, config=config, force=force,
+             out=out, json_out=json_out, plan=plan)
+    else:
+        _run("calibrate_joint", recordings=recordings, calib=calib, output=output, config=config, force=force,
+             out=out, json_out=json_out, workers=workers, outer_iterations=outer_iterations)
+
+
+@app.command()
+def plan(
+    route: Optional[Path] = typer.Argument(None, help="Planned route: a recording (.mcap; its truth, else its forward solution, is the trajectory)."),
+    profile: Optional[str] = typer.Option(None, help="Simulated route: demo, figure8, straight, static, sine, walk, spin or hills."),
+    duration: Optional[float] = typer.Option(None, help="Duration of the simulated route [s]."),
+    calib: Path = typer.Option(..., help="The unit's (factory) calibration file: its sigmas are the priors."),
+    config: Optional[Path] = typer.Option(None, help="Filter/prefilter/smoother configuration YAML (the unit's noise, the gate)."),
+    out: Path = typer.Option(..., "--out", help="Run folder."),
+    imu_rate: float = typer.Option(20.0, "--imu-rate", help="IMU rate of the simulated route and manoeuvres [Hz]."),
+    seed: int = typer.Option(0, help="Seed of the simulated route."),
+    sensor: str = typer.Option("bins500", help="Sensor preset of the simulated route and manoeuvres."),
+    manoeuvres: bool = typer.Option(True, help="Rank the candidate manoeuvres (figure-eights, a stop, turns in place, hills)."),
+    json_out: bool = typer.Option(False, "--json", help="Print summary.json."),
+):
+    """Predict each calibration parameter's posterior sd and gate verdict for a route, without a solve."""
+    _run("plan", route=route, profile=profile, duration=duration, calib=calib, config=config, out=out,
+         json_out=json_out, imu_rate=imu_rate, seed=seed, sensor=sensor, manoeuvres=manoeuvres)
 
 
 @app.command()

@@ -169,6 +169,9 @@ class CalibrationOutputSettings:
     gyro_bias_instability_tau_s : float  its correlation time [s]
     accel_bias_instability_mps2 : float  [m/s^2]
     accel_bias_instability_tau_s : float  [s]
+    gyro_bias_repeatability_rps, accel_bias_repeatability_mps2 : float
+        run-to-run (turn-on) bias repeatability of the unit [rad/s, m/s^2]: the spread of a drive's
+        constant bias about the unit's, beyond the drive mean of the in-run wander (joint calibration)
     """
 
     max_sd_ratio: float
@@ -180,6 +183,8 @@ class CalibrationOutputSettings:
     gyro_bias_instability_tau_s: float
     accel_bias_instability_mps2: float
     accel_bias_instability_tau_s: float
+    gyro_bias_repeatability_rps: float = 0.0
+    accel_bias_repeatability_mps2: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -298,4 +303,6 @@ def _calibration_output(co: Mapping[str, Any]) -> CalibrationOutputSettings:
         gyro_bias_instability_rps=co["gyro_bias_instability_dph"] * DPH_TO_RPS,
         gyro_bias_instability_tau_s=float(co["gyro_bias_instability_tau_s"]),
         accel_bias_instability_mps2=co["accel_bias_instability_mg"] * MG_TO_MPS2,
-        accel_bias_instability_tau_s=float(co["accel_bias_instability_tau_s"]))
+        accel_bias_instability_tau_s=float(co["accel_bias_instability_tau_s"]),
+        gyro_bias_repeatability_rps=float(co["gyro_bias_repeatability_dph"]) * DPH_TO_RPS,
+        accel_bias_repeatability_mps2=float(co["accel_bias_repeatability_mg"]) * MG_TO_MPS2)

@@ -84,6 +84,8 @@ STAGES = ("read", "prefilter", "forward", "smoother", "posterior", "calibrate", 
 
 _FILE_NAMES = {("smoothed", "solver_log"): "solver_log.parquet"}
 CALIBRATION_TABLE_FILE = "calibration.parquet"
+PLAN_TABLE_FILE = "plan.parquet"  # bins500 plan: predicted sd and verdict per parameter
+PLAN_MANOEUVRES_FILE = "plan_manoeuvres.parquet"  # bins500 plan: the candidate manoeuvres, best first
 OUTAGE_DETAILS_FILE = "evaluate_outages.json"
 RECORDING_INFO_FILE = "info.json"
 
@@ -233,6 +235,18 @@ def save_calibration_table(run_dir: str | os.PathLike, table: pd.DataFrame) -> P
     """``calibration.parquet``: ``bins500 calibrate``'s per-parameter table (index ``parameter``)."""
     Path(run_dir).mkdir(parents=True, exist_ok=True)
     return write_table(Path(run_dir) / CALIBRATION_TABLE_FILE, table)
+
+
+def save_plan_tables(run_dir: str | os.PathLike, table: pd.DataFrame, manoeuvres: pd.DataFrame) -> list[Path]:
+    """``plan.parquet`` (index ``parameter``) and ``plan_manoeuvres.parquet`` (index ``manoeuvre``) of ``bins500 plan``."""
+    Path(run_dir).mkdir(parents=True, exist_ok=True)
+    return [write_table(Path(run_dir) / PLAN_TABLE_FILE, table),
+            write_table(Path(run_dir) / PLAN_MANOEUVRES_FILE, manoeuvres)]
+
+
+def load_plan_tables(run_dir: str | os.PathLike) -> tuple[pd.DataFrame | None, pd.DataFrame | None]:
+    """``(plan, manoeuvres)`` tables of a plan run (None when absent)."""
+    return read_table(Path(run_dir) / PLAN_TABLE_FILE), read_table(Path(run_dir) / PLAN_MANOEUVRES_FILE)
 
 
 def load_calibration_table(run_dir: str | os.PathLike) -> pd.DataFrame | None:

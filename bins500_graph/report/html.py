@@ -410,10 +410,14 @@ def build_html(data: rd.RunData, *, started_s: float | None = None) -> str:
     source, crows = tab.calibration_rows(data)
     if source == "calibrate":
         parts.append("<p>Refined calibration of this run with its observability verdict.</p>")
-        parts.append(html_table(crows, [("parameter", "parameter [unit in name]"), ("factory", "factory"),
-                                        ("refined", "refined"), ("sd", "σ"), ("truth", "truth"),
-                                        ("observable", "observable"), ("reason", "reason")],
-                                left=("parameter", "reason")))
+        cols = [("parameter", "parameter [unit in name]"), ("factory", "factory"), ("refined", "refined"),
+                ("sd", "σ"), ("truth", "truth"), ("observable", "observable"), ("reason", "reason")]
+        if any(r.get("predicted_sd") is not None for r in crows):
+            # calibrate --plan: the planner's prediction beside the achieved posterior (docs/calibration-planning.md)
+            parts.append("<p>Predicted (bins500 plan of this route) against achieved posterior σ.</p>")
+            cols[4:4] = [("posterior_sd", "achieved posterior σ"), ("predicted_sd", "predicted σ (plan)"),
+                         ("predicted_observable", "predicted observable")]
+        parts.append(html_table(crows, cols, left=("parameter", "reason")))
     else:
         parts.append('<p class="na">Calibration table (factory, refined, σ, observability verdict): not in this run '
                      "(bins500 calibrate writes it). Shown instead: the forward filter's final residual sensor-error "

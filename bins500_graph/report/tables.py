@@ -31,7 +31,9 @@ def calibration_rows(data: RunData) -> tuple[str, list[dict[str, Any]]]:
             entry = entry or {}
             rows.append({"parameter": name, "factory": entry.get("factory"), "refined": entry.get("refined"),
                          "sd": entry.get("sd"), "truth": entry.get("truth", truth.get(name)),
-                         "observable": entry.get("observable"), "reason": entry.get("reason", "")})
+                         "observable": entry.get("observable"), "reason": entry.get("reason", ""),
+                         "posterior_sd": entry.get("posterior_sd"), "predicted_sd": entry.get("predicted_sd"),
+                         "predicted_observable": entry.get("predicted_observable")})
         return "calibrate", rows
     final = data.forward_info.get("final_sensor_errors") or data.summary.get("sensor_errors") or {}
     factory = {}

@@ -33,11 +33,15 @@ from bins500_graph.io.mcap import read_recording
 log = logging.getLogger(__name__)
 
 
-def _calibration_block(run, truth_flat: dict | None) -> dict:
+def _calibration_block(run, truth_flat: dict | None, predicted: dict | None = None) -> dict:
     out = {}
     for name, row in run.table.iterrows():
         v = run.verdicts[name]
-        out[name] = {"factory": float(row["factory"]), "refined": float(row["refined"]),
+        extra = {}
+        if predicted is not None and name in predicted:
+            extra = {"predicted_sd": predicted[name].get("sd"), "predicted_observable": predicted[name].get("observable")}
+        out[name] = {**extra, "posterior_sd": None if not np.isfinite(row["posterior_sd"]) else float(row["posterior_sd"]),
+                     "factory": float(row["factory"]), "refined": float(row["refined"]),
                      "sd": None if not np.isfinite(row["sd"]) else float(row["sd"]),
                      "truth": None if truth_flat is None else truth_flat.get(name),
                      "observable": bool(v.observable), "reason": v.reason, "sd_ratio": v.sd_ratio,
@@ -46,15 +50,32 @@ def _calibration_block(run, truth_flat: dict | None) -> dict:
     return out
 
 
+def _read_plan(plan: Path | None) -> dict | None:
+    """The ``predicted`` block of a ``bins500 plan`` run folder (None without ``--plan``)."""
+    if plan is None:
+        return None
+    folder = Path(plan) if Path(plan).is_dir() else Path(plan).parent
+    path = folder / run_folder.SUMMARY_FILE
+    predicted = run_folder.read_summary(folder).get("predicted")
+    if not isinstance(predicted, dict) or not predicted:
+        raise Bins500Error("summary.json has no predicted block (not a bins500 plan run)", path)
+    return predicted
+
+
 def run(recording: Path, calib: Path, output: Path, config: Path | None, force: bool, out: Path,
-        json_out: bool) -> None:
-    """Calibrate on ``recording`` starting from ``calib``; write ``output`` and ``out/summary.json``."""
+        json_out: bool, plan: Path | None = None) -> None:
+    """Calibrate on ``recording`` starting from ``calib``; write ``output`` and ``out/summary.json``.
+
+    ``plan``: a ``bins500 plan`` run folder of this route; its predicted sigmas and verdicts go beside the
+    achieved ones (``calibration.<name>.predicted_sd``, ``summary.json`` ``predicted``, the report).
+    """
 
     output, out = Path(output), Path(out)
     if output.exists() and not force:
         raise Bins500Error("exists; refusing to overwrite (use --force)", output, exit_code=3)
     if output.resolve() == Path(calib).resolve():
         raise Bins500Error("the refined calibration would replace its parent; choose another -o", output)
+    predicted = _read_plan(plan)
     timer = run_folder.StageTimer()
     with timer("read"):
         rec = read_recording(recording)
@@ -98,7 +119,7 @@ def run(recording: Path, calib: Path, output: Path, config: Path | None, force: 
     summary = run_folder.build_summary(
         "calibrate", recording=rec_block, timing=timer, reference=fm["reference"],
         forward=run_folder.accuracy_block(fm), smoothed=run_folder.accuracy_block(sm),
-        calibration=_calibration_block(run_, truth_flat),
+        calibration=_calibration_block(run_, truth_flat, predicted), predicted=predicted,
         consistency=run_folder.consistency_block(forward_nees_mean=fm["forward_nees_mean"],
                                                  smoothed_nees_mean=sm["smoothed_nees_mean"], nis_mean=fm["nis_mean"]),
         flags=run_folder.flags_block(forward=run_.forward.info.get("flags"), smoothed=run_.smoothed.info.get("flags")),

@@ -69,6 +69,8 @@ calibration_output:                  # bins500 calibrate (bins500_graph/calibrat
   gyro_bias_instability_tau_s: 1800.0  # added to the refined bias sigma (the constant part is what
   accel_bias_instability_mg: 0.005   # the file keeps; the drive's mean of the wander is not separable)
   accel_bias_instability_tau_s: 900.0
+  gyro_bias_repeatability_dph: 0.0   # joint calibration: run-to-run spread of a drive's constant bias
+  accel_bias_repeatability_mg: 0.0   # about the unit's, beyond the drive mean of the wander above
 _schema:
   keyframe_interval_s: {min: 0.0}
   noise.gyro_arw_deg_rth: {type: float, nullable: true, min: 0.0}
@@ -89,3 +91,5 @@ _schema:
   calibration_output.gyro_bias_instability_tau_s: {min: 0.0}
   calibration_output.accel_bias_instability_mg: {min: 0.0}
   calibration_output.accel_bias_instability_tau_s: {min: 0.0}
+  calibration_output.gyro_bias_repeatability_dph: {min: 0.0}
+  calibration_output.accel_bias_repeatability_mg: {min: 0.0}
