@@ -10,7 +10,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-gtsam = pytest.importorskip("gtsam")
+import gtsam  # a core dependency: a broken install fails here, never skips
 
 from bins500_graph.calibration.posterior import bias_mean_sd  # noqa: E402
 from bins500_graph.calibration.compose import compose_triad, refine_calibration

@@ -13,7 +13,7 @@ from bins500_graph.io.mcap import read_recording, write_recording
 from bins500_graph.io.mcap.foxglove_view import (IMU_VIEW_RATE_HZ, TOPIC_FOXGLOVE_FORCE, TOPIC_FOXGLOVE_GNSS,
                                                  TOPIC_FOXGLOVE_RATE)
 
-pytest.importorskip("foxglove")
+import foxglove  # noqa: F401  (foxglove-sdk is a core dependency: fail, never skip)
 mcap_protobuf = pytest.importorskip("mcap_protobuf.decoder")
 
 

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-gtsam = pytest.importorskip("gtsam")
+import gtsam  # a core dependency: a broken install fails here, never skips
 
 from bins500_graph.smoother.preintegration import (preintegrate, so3_exp, so3_jr, so3_jr_inv,  # noqa: E402
                                                    so3_log)

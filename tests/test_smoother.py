@@ -7,7 +7,7 @@ import pandas as pd
 import pytest
 import scipy.sparse as sp
 
-gtsam = pytest.importorskip("gtsam")
+import gtsam  # a core dependency: a broken install fails here, never skips
 
 from bins500_graph.calibration.file import calibration_from_dict  # noqa: E402
 from bins500_graph.base.errors import Bins500Error  # noqa: E402

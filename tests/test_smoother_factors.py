@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-gtsam = pytest.importorskip("gtsam")
+import gtsam  # a core dependency: a broken install fails here, never skips
 
 from bins500_graph.base.earth import OMEGA_IE  # noqa: E402
 from bins500_graph.smoother.factors.bias_factor import bias_process, make_bias_factor  # noqa: E402

@@ -226,7 +226,7 @@ def test_rerun_skips_done_and_recomputes_missing(local_run, matrix):
 # Dask on loopback
 
 def test_dask_cluster_metrics_equal_local(local_run, matrix):
-    distributed = pytest.importorskip("distributed")
+    import distributed  # dask[distributed] is a core dependency: fail, never skip
     from bins500_graph.sweep import run_sweep
 
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
