@@ -9,7 +9,7 @@ CELLS = [
     new_markdown_cell(
         "# bins500-graph walk-through\n\n"
         "The replay chain from the Python API on a short simulated drive: simulate → write → read → prefilter → "
-        "forward filter → (smoother, when available) → report.  The same steps as `bins500 simulate`, "
+        "forward filter → smoother → report.  The same steps as `bins500 simulate`, "
         "`bins500 forward` and `bins500 report`."),
     new_code_cell(
         "import tempfile\nfrom pathlib import Path\n\nimport numpy as np\n\n"
@@ -43,33 +43,28 @@ CELLS = [
         "metrics = forward_metrics(result, rec)\n"
         "print(f\"forward: horizontal RMS {metrics['pos_rms_h_m']:.3f} m vs {metrics['reference']}\")"),
     new_markdown_cell(
-        "## Smoother (when available)\nThe batch smoother refines the trajectory; its run-folder files are drawn "
-        "by the report when present, otherwise the report marks them *not in this run*.  Its trajectory carries "
-        "the forward filter's sigma columns (`sd_pos_*`, `sd_vel_*`, `sd_att_*`) plus the Euler-angle sigmas."),
+        "## Smoother\nThe batch smoother refines the trajectory from the forward filter's start; the report draws "
+        "its run-folder files.  Its trajectory carries the forward filter's sigma columns (`sd_pos_*`, "
+        "`sd_vel_*`, `sd_att_*`) plus the Euler-angle sigmas."),
     new_code_cell(
-        "from bins500_graph.smoother.result import SmoothedResult\n\n"
-        "smoothed = None\n"
-        "if hasattr(SmoothedResult, 'save'):\n"
-        "    from bins500_graph.prefilter.stage import CleanImu\n"
-        "    from bins500_graph.smoother import smooth\n"
-        "    from bins500_graph.smoother.initial import forward_initial\n"
-        "    with timer('smoother'):\n"
-        "        smoothed = smooth(rec, CleanImu.from_increments(pre.imu, cal), forward_initial(result), cfg)\n"
-        "    smoothed.save(run_dir)\n"
-        "    print('smoothed:', smoothed.info.get('solver'))\n"
-        "else:\n"
-        "    print('smoother run-folder output not available in this version: the report shows forward only')"),
+        "from bins500_graph.prefilter.stage import CleanImu\n"
+        "from bins500_graph.smoother import smooth\n"
+        "from bins500_graph.smoother.initial import forward_initial\n\n"
+        "with timer('smoother'):\n"
+        "    smoothed = smooth(rec, CleanImu.from_increments(pre.imu, cal), forward_initial(result), cfg)\n"
+        "smoothed.save(run_dir)\n"
+        "print('smoothed:', smoothed.info.get('solver'))"),
     new_markdown_cell("## Summary\n`summary.json`, built by the same function every command uses "
                       "(`bins500_graph.io.run_folder.build_summary`; its JSON Schema ships with the package)."),
     new_code_cell(
         "from bins500_graph.evaluation.metrics import smoothed_metrics\n\n"
-        "sm = smoothed_metrics(smoothed, rec, result.t_nav_start_s) if smoothed is not None else None\n"
+        "sm = smoothed_metrics(smoothed, rec, result.t_nav_start_s)\n"
         "summary = run_folder.build_summary(\n"
         "    'walkthrough', recording=run_folder.recording_block(rec_path, rec), timing=timer,\n"
         "    reference=metrics['reference'], forward=run_folder.accuracy_block(metrics),\n"
-        "    smoothed=run_folder.accuracy_block(sm) if sm is not None else None,\n"
+        "    smoothed=run_folder.accuracy_block(sm),\n"
         "    consistency=run_folder.consistency_block(forward_nees_mean=metrics['forward_nees_mean'],\n"
-        "                                             smoothed_nees_mean=sm['smoothed_nees_mean'] if sm else None,\n"
+        "                                             smoothed_nees_mean=sm['smoothed_nees_mean'],\n"
         "                                             nis_mean=metrics['nis_mean']),\n"
         "    config=cfg)\n"
         "run_folder.write_summary(run_dir, summary)\n"

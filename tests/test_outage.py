@@ -72,13 +72,20 @@ def test_evaluate_command_writes_summary(tmp_path, valid_summary):
     assert details["30"]["smoothed"] is None
 
 
-def test_evaluate_rejects_unknown_model(tmp_path):
-    from bins500_graph.cli.commands import evaluate as evaluate_command
-    from bins500_graph.base.errors import Bins500Error
+def test_evaluate_rejects_unknown_model(tmp_path, drive_file):
+    """An unknown ``--model`` on an existing, valid recording: one line naming the model, exit code 2, no run."""
+    import subprocess
+    import sys
 
-    with pytest.raises(Bins500Error):
-        evaluate_command.run(recording=tmp_path / "x.mcap", calib=None, config=None, model="bins500-17",
-                             outage=None, period=None, out=tmp_path / "run")
+    path = drive_file("figure8", duration_s=120.0, align_s=30.0, imu_rate_hz=100.0, seed=11)
+    out = tmp_path / "run"
+    done = subprocess.run([sys.executable, "-m", "bins500_graph.cli.app", "evaluate", str(path), "--model",
+                           "no-such-filter", "--no-smoother", "--out", str(out)], capture_output=True, text=True)
+    assert done.returncode == 2, done.stderr
+    lines = done.stderr.strip().splitlines()
+    assert len(lines) == 1 and "unknown --model 'no-such-filter'" in lines[0], done.stderr
+    assert "bins500-17" in lines[0] and "Traceback" not in done.stderr  # the valid names are listed
+    assert not out.exists()
 
 
 def test_outage_table_text():
