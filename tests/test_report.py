@@ -118,6 +118,50 @@ def test_report_is_self_contained_with_every_figure(evaluate_report, evaluate_ru
     assert "Solver log: not in this run" in page
 
 
+def test_no_figure_of_a_real_run_is_a_failure_placeholder(evaluate_report, forward_run, tmp_path):
+    """Every figure of the evaluate and forward runs' reports was drawn: none replaced by "could not be drawn"."""
+    from bins500_graph.report import write_report
+
+    paths, _ = evaluate_report
+    forward_paths = write_report(forward_run, tmp_path / "forward.html", foxglove=False, strict=False)
+    for p in (paths, forward_paths):
+        page = p.html.read_text()
+        assert p.failed == {}
+        assert 'data-figures-failed="0"' in page and 'class="failed"' not in page
+        assert "could not be drawn" not in page
+
+
+def test_a_figure_that_raises_is_reported_as_failed(forward_run, tmp_path, monkeypatch):
+    """A broken figure still gives a page (with a labelled placeholder), but write_report raises and
+    ``bins500 report`` exits 1 with one line naming the figure: never a silent replacement."""
+    from typer.testing import CliRunner
+
+    from bins500_graph.cli.app import app
+    from bins500_graph.report import ReportFigureError, write_report
+    from bins500_graph.report import figures as fg
+
+    def broken(*args, **kwargs):
+        raise ValueError("deliberately broken")
+
+    monkeypatch.setattr(fg, "plot_attitude", broken)
+    run = tmp_path / "run"
+    shutil.copytree(forward_run, run)
+    with pytest.raises(ReportFigureError) as info:
+        write_report(run, foxglove=False)
+    assert info.value.failed == {"attitude": "ValueError: deliberately broken"} and info.value.exit_code == 1
+    page = (run / "report.html").read_text()  # written all the same, the failure stated on it
+    assert 'data-figures-failed="1"' in page
+    assert re.search(r'<figure id="fig-attitude" class="failed">.*?could not be drawn: ValueError: deliberately '
+                     r'broken', page)
+    assert "1 figure(s) could not be drawn: attitude (ValueError: deliberately broken)" in page
+    relaxed = write_report(run, tmp_path / "relaxed.html", foxglove=False, strict=False)
+    assert relaxed.failed == {"attitude": "ValueError: deliberately broken"}
+    result = CliRunner().invoke(app, ["report", str(run), "-o", str(tmp_path / "cli.html")])
+    assert result.exit_code == 1
+    lines = [x for x in result.output.splitlines() if "error" in x]
+    assert len(lines) == 1 and "figure(s) could not be drawn: attitude" in lines[0], result.output
+
+
 def test_every_axis_label_names_its_unit(evaluate_report):
     _, figures = evaluate_report
     assert len(figures) >= 12

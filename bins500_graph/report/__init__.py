@@ -20,16 +20,32 @@ import time
 from pathlib import Path
 from typing import Any
 
+from bins500_graph.base.errors import Bins500Error
 from bins500_graph.base.files import atomic_write_text
 from bins500_graph.io import run_folder
 
 log = logging.getLogger(__name__)
 
-__all__ = ["write_report", "ReportPaths"]
+__all__ = ["write_report", "ReportPaths", "ReportFigureError"]
+
+
+class ReportFigureError(Bins500Error):
+    """The report was written, but some of its figures raised and show a "could not be drawn" placeholder.
+
+    ``paths``: the :class:`ReportPaths` written; ``failed``: figure name -> error.  Exit code 1 (our defect).
+    """
+
+    def __init__(self, paths: "ReportPaths", failed: dict[str, str]):
+        self.paths, self.failed = paths, dict(failed)
+        names = "; ".join(f"{k} ({v})" for k, v in failed.items())
+        super().__init__(f"report written, but {len(failed)} figure(s) could not be drawn: {names}", paths.html,
+                         exit_code=1)
 
 
 class ReportPaths(tuple):
-    """``(html, mcap)`` paths written by :func:`write_report`."""
+    """``(html, mcap)`` paths written by :func:`write_report`; ``failed``: figures that could not be drawn."""
+
+    failed: dict[str, str] = {}
 
     @property
     def html(self) -> Path:
@@ -41,7 +57,7 @@ class ReportPaths(tuple):
 
 
 def write_report(run_dir: str | os.PathLike, output: str | os.PathLike | None = None, *, recording: Any = None,
-                 foxglove: bool = True) -> ReportPaths:
+                 foxglove: bool = True, strict: bool = True) -> ReportPaths:
     """Write ``report.html`` (default ``RUN/report.html``) and ``RUN/trajectory.mcap`` of a run folder.
 
     Parameters
@@ -50,6 +66,8 @@ def write_report(run_dir: str | os.PathLike, output: str | os.PathLike | None = 
     output : HTML path; default ``run_dir/report.html``
     recording : Recording, optional  use it instead of reading the file named in summary.json
     foxglove : bool  also write ``trajectory.mcap``
+    strict : bool  raise :class:`ReportFigureError` (after writing everything) when a figure could not be
+        drawn; False: return, with the failures in ``ReportPaths.failed`` (the page always lists them)
 
     Returns
     -------
@@ -63,12 +81,13 @@ def write_report(run_dir: str | os.PathLike, output: str | os.PathLike | None = 
 
     matplotlib.use("Agg", force=False)  # headless; our figures never use pyplot anyway
     from bins500_graph.report import data as rd
-    from bins500_graph.report.html import build_html
+    from bins500_graph.report.html import build_page
 
     run = Path(run_dir)
     data = rd.load_run(run, recording=recording)
     out = Path(output) if output is not None else run / "report.html"
-    atomic_write_text(out, build_html(data, started_s=started_s))
+    page, failed = build_page(data, started_s=started_s)
+    atomic_write_text(out, page)
     mcap_path = None
     if foxglove:
         from bins500_graph.report.foxglove import write_trajectory_mcap
@@ -81,4 +100,8 @@ def write_report(run_dir: str | os.PathLike, output: str | os.PathLike | None = 
                                           metadata={"recording_sha256": str((data.summary.get("recording") or {})
                                                                             .get("sha256", ""))})
     run_folder.record_stage_time(run, "report", time.perf_counter() - started_s)
-    return ReportPaths((out, mcap_path))
+    paths = ReportPaths((out, mcap_path))
+    paths.failed = failed
+    if failed and strict:
+        raise ReportFigureError(paths, failed)
+    return paths

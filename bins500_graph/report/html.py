@@ -143,6 +143,12 @@ class _Page:
         self.sections: list[tuple[str, str, list[str]]] = []
         self.n_figures = 0
         self.render_s: dict[str, float] = {}
+        self.failed: dict[str, str] = {}  # figure (or its data) -> "ExceptionType: message"; never silent
+
+    def fail(self, name: str, exc: BaseException) -> None:
+        """Record that figure ``name`` (or the data it draws) raised: the page and the caller are told."""
+        log.error("report: figure %s failed", name, exc_info=exc)
+        self.failed[name] = " ".join(f"{type(exc).__name__}: {exc}".split())
 
     def section(self, anchor: str, title: str) -> list[str]:
         parts: list[str] = []
@@ -159,18 +165,21 @@ class _Page:
         try:
             draw(fig)
         except Exception as exc:  # noqa: BLE001 - one broken plot must not lose the whole report
-            log.exception("report: figure %s failed", name)
+            self.fail(name, exc)
             from bins500_graph.report.figures import placeholder
 
             fig = new_figure(size[0], 2.0)
-            placeholder(fig.add_subplot(1, 1, 1), name, f"could not be drawn: {type(exc).__name__}: {exc}")
+            placeholder(fig.add_subplot(1, 1, 1), name, f"could not be drawn: {self.failed[name]}")
         fit_margins(fig)
         png = figure_png(fig)
         self.render_s[name] = time.perf_counter() - t0
         self.n_figures += 1
         uri = "data:image/png;base64," + base64.b64encode(png).decode("ascii")
         note = "" if available else ' <span class="na">(not in this run)</span>'
-        parts.append(f'<figure id="fig-{name}"><img alt="{html.escape(name)}" src="{uri}">'
+        if name in self.failed:
+            note = f' <span class="no">(could not be drawn: {html.escape(self.failed[name])})</span>'
+        mark = ' class="failed"' if name in self.failed else ""
+        parts.append(f'<figure id="fig-{name}"{mark}><img alt="{html.escape(name)}" src="{uri}">'
                      f"<figcaption>Figure {self.n_figures}. {caption}{note}</figcaption></figure>")
 
 
@@ -220,10 +229,18 @@ def stage_timing_rows(timing_s: dict[str, Any] | None, report_s: float | None = 
 
 
 def build_html(data: rd.RunData, *, started_s: float | None = None) -> str:
-    """The whole report page of one run (see the module docstring).
+    """The whole report page of one run (see the module docstring); :func:`build_page` without the failures."""
+    return build_page(data, started_s=started_s)[0]
+
+
+def build_page(data: rd.RunData, *, started_s: float | None = None) -> tuple[str, dict[str, str]]:
+    """The whole report page of one run and the figures that could not be drawn.
 
     ``started_s``: ``time.perf_counter()`` when the report began (loading the run folder included);
     default the call of this function.  The provenance section states the report's time from it.
+
+    Returns ``(html, failed)``: ``failed`` maps each figure that raised (drawn as a placeholder that says so,
+    listed at the top of the page and counted in ``<body data-figures-failed>``) to the error.
     """
     from bins500_graph.report import figures as fg
 
@@ -251,7 +268,7 @@ def build_html(data: rd.RunData, *, started_s: float | None = None) -> str:
     ref = s.get("reference") or data.reference_name
 
     # ---------------------------------------------------------------- overview
-    parts = page.section("overview", "Summary")
+    parts = overview = page.section("overview", "Summary")
     kpis = []
     for label, block in (("forward", s.get("forward")), ("smoothed", s.get("smoothed"))):
         block = block or {}
@@ -307,8 +324,8 @@ def build_html(data: rd.RunData, *, started_s: float | None = None) -> str:
     segment = None
     try:
         segment = sens.raw_and_prefiltered(data)
-    except Exception:  # noqa: BLE001
-        log.exception("report: raw-versus-prefiltered segment failed")
+    except Exception as exc:  # noqa: BLE001
+        page.fail("raw_prefiltered", exc)
     page.figure(parts, "raw_prefiltered", (11.5, 6.5), lambda fig: fg.plot_raw_vs_prefiltered(fig, segment),
                 "Raw sensor output (grey) against the robust prefilter's output with the calibration applied "
                 "(paper figs. 8-9): overview around the sharpest turn after alignment (raw as min-max envelope) "
@@ -333,8 +350,8 @@ def build_html(data: rd.RunData, *, started_s: float | None = None) -> str:
     drift = None
     try:
         drift = sens.alignment_drift(data)
-    except Exception:  # noqa: BLE001
-        log.exception("report: alignment drift failed")
+    except Exception as exc:  # noqa: BLE001
+        page.fail("alignment_drift", exc)
     if drift is not None and len(drift):
         a, b = drift.index[0] - 5.0, drift.index[-1] + 5.0
         f_al = _sensor_frame(se, "gyro")
@@ -477,6 +494,9 @@ def build_html(data: rd.RunData, *, started_s: float | None = None) -> str:
                      + html.escape(yaml.safe_dump(cfg, sort_keys=False)) + "</pre></details>")
     else:
         parts.append('<p class="na">The run folder records no configuration (package defaults were used).</p>')
+    if page.failed:
+        overview.insert(0, f'<p class="no">{len(page.failed)} figure(s) could not be drawn: '
+                        + html.escape("; ".join(f"{k} ({v})" for k, v in page.failed.items())) + "</p>")
     total = time.perf_counter() - t_start
     log.info("report: %d figures in %.1f s (%s)", page.n_figures, total,
              ", ".join(f"{k} {v:.2f}" for k, v in page.render_s.items()))
@@ -488,6 +508,7 @@ def build_html(data: rd.RunData, *, started_s: float | None = None) -> str:
                 f"{page.n_figures} figures · bins500-graph {__version__}")
     return ("<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\">"
             f"<meta name=\"viewport\" content=\"width=device-width, initial-scale=1\"><title>{html.escape(title)}</title>"
-            f"<style>{CSS}</style></head><body data-images-ok=\"pending\" data-figures=\"{page.n_figures}\">"
+            f"<style>{CSS}</style></head><body data-images-ok=\"pending\" data-figures=\"{page.n_figures}\" "
+            f"data-figures-failed=\"{len(page.failed)}\">"
             f"<header><h1>{html.escape(title)}</h1><div class=\"sub\">{subtitle}</div></header>"
-            f"<main><nav>{nav}</nav>{body}</main><script>{SCRIPT}</script></body></html>\n")
+            f"<main><nav>{nav}</nav>{body}</main><script>{SCRIPT}</script></body></html>\n"), dict(page.failed)
