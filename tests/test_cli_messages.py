@@ -52,6 +52,7 @@ def test_progress_bars_on_a_terminal_only(recording, tmp_path):
     code, text = _on_terminal(CLI + args + ["--out", str(tmp_path / "tty")])
     assert code == 0, text
     assert "outage protocol" in text and "\x1b[" in text  # a rich bar, with its ANSI codes
+    assert "forward filter" in text  # the patterns' forward runs show their own bar
     piped = subprocess.run(CLI + args + ["--out", str(tmp_path / "pipe")], capture_output=True, text=True)
     assert piped.returncode == 0, piped.stderr
     assert "\x1b[" not in piped.stdout + piped.stderr and "outage protocol (RMS" in piped.stdout
@@ -85,6 +86,60 @@ def test_library_is_silent_without_a_renderer():
     finally:
         progress.set_renderer(previous)
     assert seen == [("start", "shown", 2), ("update", "shown", 1, {"error": "0.5"}), ("stop", "shown")]
+
+
+class _Recorder:
+    """A progress renderer that keeps every call."""
+
+    def __init__(self):
+        self.calls = []
+
+    def start(self, name, total):
+        self.calls.append(("start", name, total))
+        return name
+
+    def update(self, handle, advance, fields):
+        self.calls.append(("update", handle, advance, dict(fields)))
+
+    def stop(self, handle):
+        self.calls.append(("stop", handle))
+
+    def updates(self, name):
+        return [c for c in self.calls if c[0] == "update" and c[1] == name]
+
+
+def test_forward_filter_and_smoother_iterations_report_progress(drive_factory):
+    """The forward filter advances in recording seconds, per GNSS epoch and at most ~200 times (never per
+    IMU sample); the smoother advances once per Levenberg-Marquardt iteration with the graph error."""
+    from bins500_graph.calibration.file import calibration_for
+    from bins500_graph.config import load_config
+    from bins500_graph.filter.forward import run_forward
+    from bins500_graph.prefilter.stage import clean_imu
+    from bins500_graph.smoother import smooth
+    from bins500_graph.smoother.initial import forward_initial
+
+    rec = drive_factory("figure8", duration_s=120.0, align_s=30.0, imu_rate_hz=100.0, seed=11)
+    cfg = load_config(overrides={"smoother": {"covariance": False}})
+    imu = clean_imu(rec, calibration_for(rec, None), cfg)
+    shown = _Recorder()
+    previous = progress.set_renderer(shown)
+    try:
+        fwd = run_forward(rec, cfg, imu=imu)
+        sm = smooth(rec, imu, forward_initial(fwd), cfg)
+    finally:
+        progress.set_renderer(previous)
+    span = float(rec.imu.index[-1] - rec.imu.index[0])
+    start = [c for c in shown.calls if c[0] == "start" and c[1] == "forward filter [s]"]
+    assert len(start) == 1 and start[0][2] == pytest.approx(span, abs=0.02)
+    forward = shown.updates("forward filter [s]")
+    assert 20 <= len(forward) <= 202 and sum(c[2] for c in forward) == pytest.approx(start[0][2], rel=1e-9)
+    assert ("stop", "forward filter [s]") in shown.calls
+    iterations = shown.updates("smoother iterations")
+    log = sm.solver_log
+    assert len(iterations) == int(log["iteration"].max()) >= 1  # one per iteration, accepted or not
+    final = float(log.loc[log["accepted"], "error"].iloc[-1])
+    assert iterations[-1][3]["error"].startswith(f"{final:.6g} (initial {float(log['error'].iloc[0]):.6g})")
+    assert ("stop", "smoother iterations") in shown.calls
 
 
 def test_version():

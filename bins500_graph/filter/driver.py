@@ -30,6 +30,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from bins500_graph.base import progress
 from bins500_graph.base.errors import Bins500Error
 from bins500_graph.base.tables import Recording
 from bins500_graph.calibration.file import calibration_for
@@ -96,8 +97,10 @@ def run(rec: Recording, config: Mapping[str, Any] | None, calibration: Calibrati
     updater = RobustUpdater(robust.gate_inflate_prob, robust.gate_reject_prob,
                             (model.sd0 * robust.sd_min_fraction) ** 2, model.variance_bounds(robust),
                             robust.max_consecutive_rejections)
-    epochs, used_times, clock = navigate(model, ctx, updater, monitor, t_nav_start, t_updates_from)
-    model.run_to(len(t))
+    with progress.task("forward filter [s]", total=float(t[-1] - t[0])) as bar:  # in recording seconds
+        epochs, used_times, clock = navigate(model, ctx, updater, monitor, t_nav_start, t_updates_from, bar)
+        model.run_to(len(t))
+        bar.advance(float(t[-1] - t[0]) - bar.done)
     mode_df = navigation_modes(ctx.modes, t_nav_start, used_times, float(t[-1]), st.gnss.max_gap_s)
     clock_filter = time.perf_counter()
     result = assemble(model, rec, imu, mode_df, ctx.recorder, epochs, info, t_nav_start, monitor, clock.rows)
@@ -110,9 +113,11 @@ def run(rec: Recording, config: Mapping[str, Any] | None, calibration: Calibrati
 
 
 def navigate(model: ErrorModel, ctx: RunContext, updater: RobustUpdater, monitor: ConsistencyMonitor,
-             t_nav_start: float, t_updates_from: float) -> tuple[EpochLog, list[float], ClockSensitivity]:
+             t_nav_start: float, t_updates_from: float,
+             bar: progress.Task | None = None) -> tuple[EpochLog, list[float], ClockSensitivity]:
     """The GNSS epochs after ``t_updates_from``: IMU gaps, propagation, position and velocity updates.
 
+    ``bar``: advanced in recording seconds, at most about 200 times a run (per epoch, never per sample).
     Returns the epoch log, the times of the epochs whose update was used and the clock diagnostic."""
     t, g, st = model.t, ctx.gnss, ctx.settings
     gs = st.gnss
@@ -122,6 +127,9 @@ def navigate(model: ErrorModel, ctx: RunContext, updater: RobustUpdater, monitor
     clock = ClockSensitivity(model.n, t_nav_start)
     gaps = GapCrossing(ctx.imu.gaps(), model.k, ctx.info)
     protection = Protection(model, ctx, updater, clock)  # non-finite state, lock-out of the aiding
+    shown = progress.active() and bar is not None
+    step_s = max((float(t[-1]) - float(t[0])) / 200.0, 1e-9) if shown else np.inf
+    t_shown = float(t[0])
     for gi in nav_idx:
         tg = g.t_s[gi]
         i1 = int(np.searchsorted(t, tg, side="right"))
@@ -148,4 +156,7 @@ def navigate(model: ErrorModel, ctx: RunContext, updater: RobustUpdater, monitor
         if used:
             used_times.append(tg)
         epochs.record(t[model.k - 1], model, used)
+        if tg - t_shown >= step_s:
+            bar.advance(float(tg) - t_shown)
+            t_shown = float(tg)
     return epochs, used_times, clock

@@ -40,6 +40,7 @@ import scipy.sparse.linalg as spla
 
 import gtsam
 
+from bins500_graph.base import progress
 from bins500_graph.base.errors import Bins500Error
 from bins500_graph.smoother.covariance import ChainArrowSystem
 
@@ -150,7 +151,20 @@ def levenberg_marquardt(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
     ------
     Bins500Error
         Non-finite error at the initial values.
+
+    Progress: a ``smoother iterations`` task (:mod:`bins500_graph.base.progress`) advanced per iteration
+    with the graph error.
     """
+    with progress.task("smoother iterations", total=max_iterations) as bar:
+        return _iterate(graph, values, bar, max_iterations=max_iterations, lambda_initial=lambda_initial,
+                        lambda_factor=lambda_factor, lambda_max=lambda_max, relative_error_tol=relative_error_tol,
+                        absolute_error_tol=absolute_error_tol, step_tol=step_tol, chain=chain)
+
+
+def _iterate(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, bar: progress.Task, *, max_iterations: int,
+             lambda_initial: float, lambda_factor: float, lambda_max: float, relative_error_tol: float,
+             absolute_error_tol: float, step_tol: float, chain: tuple[int, int] | None) -> SolverResult:
+    """The iterations of :func:`levenberg_marquardt` (same parameters), advancing ``bar`` once each."""
     layout = KeyLayout.from_values(values)
     t_start = time.perf_counter()
     err = float(graph.error(values))
@@ -206,6 +220,7 @@ def levenberg_marquardt(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
             if lam > lambda_max:
                 break
         log.debug("LM iteration %d: error %.6g lambda %.3g", it, err, lam)
+        bar.advance(1, error=f"{err:.6g} (initial {err0:.6g})")
         if not accepted:
             converged, reason = True, "no_decrease"
             break
