@@ -147,5 +147,6 @@ def test_in_motion_alignment_converges_from_gnss_course():
     sd = res.trajectory.loc[err.index[late], "sd_att_d"].to_numpy()
     heading_err = err.loc[late, "heading"].to_numpy()
     assert np.all(np.abs(heading_err) < 3 * sd + 1e-4)
-    assert np.degrees(np.max(np.abs(heading_err))) < 0.5
-    assert err.loc[late, "pos_h"].max() < 3.0
+    # measured 2026-12-18: 0.030 deg and 0.35 m
+    assert np.degrees(np.max(np.abs(heading_err))) < 0.1
+    assert err.loc[late, "pos_h"].max() < 1.0

@@ -236,7 +236,10 @@ def test_refined_file_feeds_the_forward_command(demo_run, tmp_path):
                 method=None, imu_rate=None, out=tmp_path / "fwd", json_out=False)
     s = read_valid_summary(tmp_path / "fwd")
     assert s["calibration_file"] == str(tmp / "refined.yaml")
-    assert np.isfinite(s["forward"]["pos_rms_h_m"]) and s["forward"]["pos_rms_h_m"] < 5.0
+    # measured 2026-12-18: 0.245 m with the refined file, 0.244 m with the factory one (GNSS-aided: the fixes
+    # dominate; the gain shows in outages, tested elsewhere); the refined file must not make it worse
+    factory = demo_run[2]["forward"]["pos_rms_h_m"]
+    assert np.isfinite(s["forward"]["pos_rms_h_m"]) and s["forward"]["pos_rms_h_m"] < min(0.5, 1.05 * factory)
 
 
 def test_existing_file_refused_with_exit_code_3(demo_run):

@@ -8,7 +8,7 @@ import pytest
 from bins500_graph.io.mcap import write_recording
 from bins500_graph.sim.simulate import simulate
 
-ATOL_IDEAL_POS_M = 0.01
+ATOL_IDEAL_POS_M = 1.5e-3  # measured 2026-12-18: 0.14 mm horizontal RMS over 300 s (ideal IMU, from truth)
 
 
 def _bins500(*args):
@@ -48,7 +48,8 @@ def test_method_and_rate_flags_change_the_replay(ideal_figure8, tmp_path, valid_
         assert summary["forward"]["imu_rate_hz"] == pytest.approx(100.0)
         results[method] = summary["forward"]["pos_rms_h_m"]
     # first-order integration without sculling is far worse than the two-sample method
-    assert results["rate"] > 10 * results["two_sample"]
+    # (measured 2026-12-18: 0.40 m against 0.46 mm, a factor 860)
+    assert results["rate"] > 100 * results["two_sample"]
 
 
 def test_unknown_model_is_a_one_line_error(ideal_figure8, tmp_path):

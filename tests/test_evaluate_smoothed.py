@@ -51,8 +51,10 @@ def test_summary_layout_and_smoothed_below_forward(run_dir, valid_summary):
     assert set(summary["consistency"]) == {"forward_nees_mean", "smoothed_nees_mean", "nis_mean"}
     assert summary["consistency"]["smoothed_nees_mean"] is not None
     f, s = summary["forward"]["outage"]["30"], summary["smoothed"]["outage"]["30"]
-    assert 0.0 < s < f, (f, s)
-    assert summary["smoothed"]["pos_rms_h_m"] < summary["forward"]["pos_rms_h_m"]
+    # measured 2026-12-18: forward 0.612 m, smoothed 0.099 m (ratio 0.16); issue 5's acceptance is <= 0.25
+    assert 0.0 < s <= 0.25 * f, (f, s)
+    # measured: aided horizontal RMS forward 0.201 m, smoothed 0.069 m (ratio 0.34)
+    assert summary["smoothed"]["pos_rms_h_m"] < 0.5 * summary["forward"]["pos_rms_h_m"]
     assert set(summary["timing_s"]) >= {"read", "prefilter", "forward", "smoother", "total"}
     assert summary["timing_s"]["smoother"] > 0.0
     assert summary["solver"]["ok"] is True and "smoother_errors" not in summary
@@ -159,7 +161,8 @@ def test_gnss_reference_without_truth(drive):
     assert res["reference"] == "gnss"
     assert res["details"]["60"]["smoothed"]["errors"] == []
     f, s = res["forward"]["outage"]["60"], res["smoothed"]["outage"]["60"]
-    assert np.isfinite(f) and np.isfinite(s) and 0.0 < s < f, (f, s)
+    # measured 2026-12-18: forward 2.25 m, smoothed 1.41 m (ratio 0.62): both judged against the noisy fixes
+    assert np.isfinite(f) and np.isfinite(s) and 0.0 < s < 0.8 * f, (f, s)
     assert res["smoothed"]["vel_rms_h_mps"] is None and res["consistency"]["smoothed_nees_mean"] is None
 
 
@@ -193,4 +196,4 @@ def test_gnss_reference_with_fixes_off_the_keyframe_grid(drive):
     maxima = np.asarray(res["details"]["60"]["smoothed"]["max_h_error_m"], float)
     assert len(maxima) and np.all(np.isfinite(maxima)), maxima
     f, s = res["forward"]["outage"]["60"], res["smoothed"]["outage"]["60"]
-    assert 0.0 < s < f, (f, s)
+    assert 0.0 < s < 0.8 * f, (f, s)  # measured 2026-12-18: 2.25 m and 1.41 m (ratio 0.63), as on the fix grid

@@ -160,9 +160,10 @@ def test_ideal_drive_from_truth_stays_on_truth():
     rec = simulate("figure8", duration_s=300.0, align_s=30.0, imu_rate_hz=100.0, seed=2, ideal=True)
     res = run_forward(rec, {"filter": {"state_set": "nav15"}}, init="truth")
     err = navigation_errors(res.trajectory, rec.truth)
-    assert err["pos_h"].max() < 0.02
-    assert err["vel_h"].max() < 2e-3
-    assert np.degrees(np.abs(err["heading"]).max()) < 1e-3
+    # measured 2026-12-18: 0.44 mm, 4.0e-5 m/s, 1.1e-5 deg over 300 s (bounds ~10x)
+    assert err["pos_h"].max() < 4e-3
+    assert err["vel_h"].max() < 4e-4
+    assert np.degrees(np.abs(err["heading"]).max()) < 1e-4
 
 
 def test_forward_from_truth_consistent_and_sensor_errors_within_3_sigma(figure8):
@@ -223,7 +224,7 @@ def test_gnss_mask_gives_autonomous_mode_and_bounded_drift(figure8, tmp_path):
     assert any((r.t_start_s <= 401.0) and (r.t_end_s >= 459.0) for r in auto.itertuples())
     err = navigation_errors(res.trajectory, rec.truth)
     inside = (err.index > 400) & (err.index <= 460)
-    assert err.loc[inside, "pos_h"].max() < 5.0
+    assert err.loc[inside, "pos_h"].max() < 2.0  # measured 2026-12-18: 0.64 m after 60 s without GNSS
     # the estimated sigma covers the drift
     sd_h = np.hypot(res.trajectory.loc[err.index[inside], "sd_pos_n"], res.trajectory.loc[err.index[inside], "sd_pos_e"])
     assert np.all(err.loc[inside, "pos_h"].to_numpy() < 3.5 * sd_h.to_numpy() + 0.1)

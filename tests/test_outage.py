@@ -60,7 +60,7 @@ def test_evaluate_command_writes_summary(tmp_path, valid_summary):
     assert summary["reference"] == "truth"
     assert set(summary["forward"]) >= {"pos_rms_h_m", "vel_rms_h_mps", "heading_rms_deg", "outage"}
     assert summary["smoothed"] is None
-    assert 0.0 < summary["forward"]["outage"]["30"] < 5.0
+    assert 0.0 < summary["forward"]["outage"]["30"] < 1.0  # measured 2026-12-18: 0.347 m
     assert set(summary["timing_s"]) >= {"read", "prefilter", "forward", "smoother", "total"}
     assert summary["timing_s"]["smoother"] is None and summary["timing_s"]["forward"] > 0
     assert summary["recording"]["sha256"] and summary["recording"]["imu_rate_hz"] == pytest.approx(100.0)

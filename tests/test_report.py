@@ -264,8 +264,8 @@ def test_position_errors_krasovsky_and_wgs84(evaluate_run):
     ds, hz = pe["dS_krasovsky_m"], pe["h_wgs84_m"]
     assert len(ds) > 100 and len(hz) > 100
     assert ds.index.min() >= data.t_nav_start_s
-    # against noisy GNSS (sub-metre sigma) the median circular error is sub-metre-to-metres
-    assert 0.05 < float(np.median(ds)) < 5.0
+    # the median circular error of the forward solution: measured 2026-12-18 0.85 m
+    assert 0.3 < float(np.median(ds)) < 2.5
     summary = data.summary["forward"]["pos_rms_h_m"]
     assert float(np.sqrt(np.mean(hz ** 2))) == pytest.approx(summary, rel=0.05)
 

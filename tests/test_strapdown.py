@@ -397,9 +397,9 @@ def _replay_h_rms(rec, imu, method="two_sample"):
 
 @pytest.mark.xdist_group("strapdown_figure8")
 @pytest.mark.parametrize("method", ["two_sample", "high_order"])
-def test_figure8_ideal_imu_replays_within_5_cm(figure8_ideal, method):
-    # measured 0.035 mm (two_sample) and 0.029 mm (high_order) horizontal RMS over 10 min
-    assert _replay_h_rms(figure8_ideal, figure8_ideal.imu, method) < 0.05
+def test_figure8_ideal_imu_replays_within_a_third_of_a_mm(figure8_ideal, method):
+    # measured 0.035 mm (two_sample) and 0.029 mm (high_order) horizontal RMS over 10 min: bound 10x
+    assert _replay_h_rms(figure8_ideal, figure8_ideal.imu, method) < 3.5e-4
 
 
 @pytest.mark.xdist_group("strapdown_figure8")
