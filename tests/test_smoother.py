@@ -22,9 +22,11 @@ from bins500_graph.smoother.result import attitude_sd  # noqa: E402
 from bins500_graph.base.units import RPS_TO_DPH  # noqa: E402
 
 IMU_RATE_HZ = 100.0  # tests run at 100 Hz to stay fast
-ATOL_IDEAL_POS_M = 1e-3
+# ideal straight drive from a perturbed truth, measured 2026-12-18: position 0.074 mm, attitude 1.0e-7 rad,
+# gyro bias 1.2e-6 deg/h, final/initial graph error 3e-13
+ATOL_IDEAL_POS_M = 7.5e-4
 ATOL_IDEAL_ATT_RAD = 1e-6
-ATOL_IDEAL_GYRO_BIAS_DPH = 1e-3
+ATOL_IDEAL_GYRO_BIAS_DPH = 1.5e-5
 HORIZONTAL_GYRO_BIAS_TOL_DPH = 0.02  # the acceptance target of the straight drive
 
 
@@ -127,7 +129,7 @@ def test_ideal_drive_recovers_truth_and_solver_iterated(ideal_straight):
     log = res.solver_log
     assert res.info["solver"]["ok"]
     assert res.info["solver"]["iterations"] >= 2
-    assert log["error"].iloc[-1] < 1e-6 * log["error"].iloc[0]
+    assert log["error"].iloc[-1] < 1e-10 * log["error"].iloc[0]
     tr = _truth_at(rec, res.trajectory.index.to_numpy())
     ned = lla_to_ned(res.trajectory["lat"].to_numpy(), res.trajectory["lon"].to_numpy(),
                      res.trajectory["h"].to_numpy(), tr["lat"].iloc[0], tr["lon"].iloc[0], tr["h"].iloc[0])
