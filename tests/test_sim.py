@@ -21,7 +21,9 @@ from bins500_graph.sim.simulate import GM_COLUMNS, simulate
 from bins500_graph.base.transform import R_en, R_to_quat, lla_to_ecef, quat_to_R, rpy_to_R
 from bins500_graph.base.units import DEG_TO_RAD
 
-ATOL_POS_M = 0.05  # acceptance: ideal IMU integrated back over a 10-min figure8 at 1 kHz
+# ideal IMU integrated back over a 10-min figure8 at 1 kHz: the acceptance asked for 5 cm; measured 2026-12-18
+# 0.084 mm, 4.0e-7 m/s, 2.7e-10 rad, so the bounds are ~10x those
+ATOL_POS_M = 1e-3
 EARTH_R_M = 6.4e6
 
 _radii = numba.njit(cache=True)(earth.radii)
@@ -136,11 +138,11 @@ def test_ideal_figure8_increments_integrate_back_to_truth(figure8_ideal):
                        truth["lon"].to_numpy(), truth["h"].to_numpy())
     assert np.max(np.linalg.norm(err, axis=1)) < ATOL_POS_M
     vel_err = states[:, 3:6] - truth[["vel_n", "vel_e", "vel_d"]].to_numpy()
-    assert np.max(np.abs(vel_err)) < 1e-3
+    assert np.max(np.abs(vel_err)) < 4e-6
     R_est = quat_to_R(states[:, 6:])
     R_true = rpy_to_R(truth["roll"].to_numpy(), truth["pitch"].to_numpy(), truth["heading"].to_numpy())
     att_err = np.einsum("kji,kjl->kil", R_true, R_est) - np.eye(3)
-    assert np.max(np.abs(att_err)) < 1e-7  # rad
+    assert np.max(np.abs(att_err)) < 3e-9  # rad
     # it is a drive, not a standstill: the loops span about 100 m
     north = (truth["lat"].to_numpy() - truth["lat"].iloc[0]) * EARTH_R_M
     assert north.max() - north.min() > 50.0
@@ -166,10 +168,11 @@ def test_continuous_ode_of_exact_rates_matches_truth():
     assert sol.success
     ev = traj.evaluate(t_eval)
     err = _ned_error_m(sol.y[0], sol.y[1], sol.y[2], ev["lat"], ev["lon"], ev["h"])
-    assert np.max(np.abs(err)) < 1e-4  # m
-    assert np.max(np.abs(sol.y[3:6].T - ev["vel_n"])) < 1e-6  # m/s
+    # measured 2026-12-18: 3.3e-7 m, 1.5e-8 m/s, 4.8e-11 (set by the ODE tolerances); bounds ~10x
+    assert np.max(np.abs(err)) < 3e-6  # m
+    assert np.max(np.abs(sol.y[3:6].T - ev["vel_n"])) < 1.5e-7  # m/s
     att_err = np.einsum("kji,kjl->kil", ev["R_nb"], quat_to_R(sol.y[6:].T)) - np.eye(3)
-    assert np.max(np.abs(att_err)) < 1e-9
+    assert np.max(np.abs(att_err)) < 5e-10
 
 
 def test_position_rates_and_acceleration_are_consistent():
