@@ -24,8 +24,11 @@ from bins500_graph.sim.simulate import simulate
 from bins500_graph.base.transform import quat_to_R, quat_to_rotvec, R_to_quat, R_to_rpy, rpy_to_quat
 import pandas as pd
 
-ATOL_POS_M = 1e-3  # 1 mm after 400 s of exact increments
-ATOL_VEL_MPS = 1e-6
+# 400 s of exact increments at 45 and 89.5 deg, measured 2026-12-18: horizontal 0.015 mm, vertical 1.6e-6 m,
+# velocity 9.8e-9 m/s, attitude 2.5e-10 rad; bounds ~10x (attitude 4x)
+ATOL_POS_M = 1.5e-4
+ATOL_POS_D_M = 1.6e-5
+ATOL_VEL_MPS = 1e-7
 ATOL_ATT_RAD = 1e-9
 JAC_RTOL = 2e-2  # finite difference of the mechanization over 0.1 s against expm(F T)
 
@@ -67,7 +70,7 @@ def test_wander_mechanization_exact_on_ideal_drive(lat_deg):
         times.append(t[k1 - 1])
     err = navigation_errors(_traj(times, _ned_rows(rows)), tr)
     assert err["pos_h"].abs().max() < ATOL_POS_M
-    assert err["pos_d"].abs().max() < ATOL_POS_M
+    assert err["pos_d"].abs().max() < ATOL_POS_D_M
     assert err[["vel_n", "vel_e", "vel_d"]].abs().to_numpy().max() < ATOL_VEL_MPS
     assert err[["att_n", "att_e", "att_d"]].abs().to_numpy().max() < ATOL_ATT_RAD
 
