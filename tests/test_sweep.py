@@ -150,6 +150,21 @@ def test_local_sweep_tables_failed_variant_and_files(local_run, matrix):
     page = (out / "report.html").read_text()
     assert 'id="fig-mistuning"' in page and "data:image/png;base64," in page
     assert "Best variant per metric" in page and "http://" not in page and "https://" not in page
+    assert 'data-figures-failed="0"' in page and "could not be drawn" not in page  # every figure was drawn
+
+
+def test_sweep_report_states_a_figure_that_raised(local_run, monkeypatch):
+    from bins500_graph.report import sweep_report
+    from bins500_graph.sweep.analysis import best_variants
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("deliberately broken")
+
+    monkeypatch.setattr(sweep_report, "plot_cost_by_variant", broken)
+    table = local_run.table
+    page = sweep_report.build_sweep_html(table, best_variants(table))
+    assert 'data-figures-failed="1"' in page
+    assert "1 figure(s) could not be drawn: cost (RuntimeError: deliberately broken)" in page
 
 
 def test_cached_prefilter_equals_uncached_pipeline(local_run, drive):

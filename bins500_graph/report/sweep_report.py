@@ -164,16 +164,23 @@ def plot_cost_by_variant(ax, cost: pd.DataFrame) -> None:
 # --------------------------------------------------------------------------------------------------
 # the page
 
-def _png_figure(draw, size: tuple[float, float], left_labels: Sequence[str] = ()) -> str:
-    """Render ``draw(fig)`` to a PNG data URI; ``left_labels``: tick labels the left margin must hold."""
+def _png_figure(draw, size: tuple[float, float], left_labels: Sequence[str] = (), *, name: str = "figure",
+                failed: list[str] | None = None) -> str:
+    """Render ``draw(fig)`` to a PNG data URI; ``left_labels``: tick labels the left margin must hold.
+
+    A figure that raises becomes a "could not be drawn" panel and is appended to ``failed`` (the page lists
+    those at the top and counts them in ``<body data-figures-failed>``): never a silent replacement."""
 
     fig = new_figure(*size)
     try:
         draw(fig)
     except Exception as exc:  # noqa: BLE001 - one broken plot must not lose the whole report
-        log.exception("sweep report: a figure failed")
+        log.exception("sweep report: figure %s failed", name)
+        reason = " ".join(f"{type(exc).__name__}: {exc}".split())
+        if failed is not None:
+            failed.append(f"{name} ({reason})")
         fig = new_figure(size[0], 2.0)
-        placeholder(fig.add_subplot(1, 1, 1), "figure", f"could not be drawn: {type(exc).__name__}: {exc}")
+        placeholder(fig.add_subplot(1, 1, 1), name, f"could not be drawn: {reason}")
         left_labels = ()
     fit_margins(fig)
     if left_labels:
@@ -198,6 +205,7 @@ def build_sweep_html(table: pd.DataFrame, best: list[dict[str, Any]], *, mistuni
     """The report page of a results table (see the module docstring)."""
 
     parts: list[str] = []
+    failed: list[str] = []
     n_fig = 0
     ok = table[table["status"] == "ok"] if len(table) else table
     n_failed = int((table["status"] != "ok").sum()) if len(table) else 0
@@ -231,7 +239,7 @@ def build_sweep_html(table: pd.DataFrame, best: list[dict[str, Any]], *, mistuni
             axes = fig.subplots(4, 1, sharex=True)
             plot_velocity_mistuning(axes, mistuning["runs"], mistuning.get("gnss"), mistuning.get("windows", ()))
 
-        uri = _png_figure(draw, (11.0, 10.0))
+        uri = _png_figure(draw, (11.0, 10.0), name="mistuning", failed=failed)
         mis_parts.append(_figure_html(uri, n_fig, html.escape(mistuning["caption"]), "mistuning"))
     else:
         mis_parts.append('<p class="na">not in this sweep: it needs two completed variants of one recording that '
@@ -255,13 +263,13 @@ def build_sweep_html(table: pd.DataFrame, best: list[dict[str, Any]], *, mistuni
                 plot_metric_by_variant(fig.add_subplot(1, 1, 1), values, m, smoothed=sm)
 
             uri = _png_figure(draw, (11.0, 1.2 + 0.28 * n_var * (2 if sm is not None else 1)),
-                              left_labels=list(values.index))
+                              left_labels=list(values.index), name=f"metric-{m}", failed=failed)
             metric_parts.append(_figure_html(uri, n_fig, html.escape(metric_title(m)) + " (mean over recordings).",
                                              f"metric-{m}"))
         cost = ok.groupby("variant", sort=False)[["cpu_s", "wall_s"]].mean()
         n_fig += 1
         uri = _png_figure(lambda fig: plot_cost_by_variant(fig.add_subplot(1, 1, 1), cost),
-                          (11.0, 1.2 + 0.3 * n_var), left_labels=list(cost.index))
+                          (11.0, 1.2 + 0.3 * n_var), left_labels=list(cost.index), name="cost", failed=failed)
         metric_parts.append(_figure_html(uri, n_fig, "Cost per variant: CPU and wall time of one recording's "
                                          "protocol runs in its worker (mean over recordings).", "cost"))
         metric_parts.append("</section>")
@@ -284,11 +292,15 @@ def build_sweep_html(table: pd.DataFrame, best: list[dict[str, Any]], *, mistuni
                  + "<p>The same table is in results.csv and results.parquet; each row's full configuration is "
                    "in variants/&lt;key&gt;.json.</p></section>")
 
+    if failed:
+        parts.insert(1, f'<p class="no">{len(failed)} figure(s) could not be drawn: '
+                     + html.escape("; ".join(failed)) + "</p>")
     nav = "".join(f'<a href="#{a}">{t}</a>' for a, t in (("overview", "overview"), ("best", "best variants"),
                                                            ("mistuning", "mis-tuning"), ("metrics", "metrics"),
                                                            ("results", "all results")))
     return (f'<!DOCTYPE html><html lang="en"><head><meta charset="utf-8"><title>{html.escape(title)}</title>'
-            f"<style>{CSS}</style></head><body><header><h1>{html.escape(title)}</h1>"
+            f'<style>{CSS}</style></head><body data-figures-failed="{len(failed)}">'
+            f"<header><h1>{html.escape(title)}</h1>"
             f'<div class="sub">bins500-graph {html.escape(__version__)} · {created} · <nav>{nav}</nav></div></header>'
             f"<main>{''.join(parts)}</main><script>{SCRIPT}</script></body></html>")
 
