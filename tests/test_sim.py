@@ -377,8 +377,9 @@ def test_simulated_raw_is_explained_by_the_recorded_errors():
     # the truth is factory + residual
     resid = calibration_from_dict(errs["residual"])
     assert np.allclose(cal.gyro.bias, factory.gyro.bias + resid.gyro.bias, rtol=1e-9, atol=0)
+    # the unit's residual bias is drawn around the 0.2 deg/h datasheet figure (its spread: test_unit_draws_*)
     r_bias_dph = np.abs(resid.gyro.bias) * 3600 / DEG_TO_RAD
-    assert np.all((r_bias_dph >= 0.1 - 1e-9) & (r_bias_dph <= 0.3 + 1e-9))
+    assert np.all((r_bias_dph > 0.02) & (r_bias_dph < 2.0))
     prof = build_profile("figure8", duration_s=150.0, align_s=30.0, seed=4)
     traj = Trajectory.from_profile(prof, lat0=55.98 * DEG_TO_RAD, lon0=37.18 * DEG_TO_RAD, h0=200.0,
                                    R_vb=rec.meta.installation.R_vb)
@@ -391,10 +392,12 @@ def test_simulated_raw_is_explained_by_the_recorded_errors():
     assert np.allclose(np.interp(rec.temperature.index, t, temp), rec.temperature["temp_c"], atol=1e-6)
     gm_truth = rec.truth[list(GM_COLUMNS)]
     k_truth = np.searchsorted(gm_truth.index.to_numpy(), t - 1e-9)  # truth row at or after the sample end
+    axes = errs["noise"]["axes"]  # the unit's own white noise per axis (drawn around the datasheet)
     for triad, true_inc, cols, white, q in (
-            ("gyro", dtheta, ["dtheta_x", "dtheta_y", "dtheta_z"], errs["noise"]["gyro_arw_deg_rth"] * DEG_TO_RAD / 60,
+            ("gyro", dtheta, ["dtheta_x", "dtheta_y", "dtheta_z"],
+             np.array([axes[f"gyro_{a}"]["arw_deg_rth"] for a in "xyz"]) * DEG_TO_RAD / 60,
              errs["noise"]["gyro_quantum_arcsec"] * DEG_TO_RAD / 3600),
-            ("accel", dv, ["dv_x", "dv_y", "dv_z"], errs["noise"]["accel_vrw_mps_rth"] / 60,
+            ("accel", dv, ["dv_x", "dv_y", "dv_z"], np.array([axes[f"accel_{a}"]["vrw_mps_rth"] for a in "xyz"]) / 60,
              errs["noise"]["accel_quantum_mps"])):
         gm_cols = [c for c in GM_COLUMNS if c.startswith(triad)]
         # the truth GM columns are at 100 Hz; GM moves by ~1e-5 sigma in 10 ms, negligible here
@@ -421,6 +424,47 @@ def test_gauss_markov_statistics():
     phi = np.sum(x[1:] * x[:-1], axis=0) / np.sum(x[:-1] ** 2, axis=0)
     assert np.all(np.abs(phi - np.exp(-dt / tau)) < 1e-3)
     assert np.all(sensors.gauss_markov(10, dt, 0.0, tau, rng) == 0.0)
+
+
+def test_gauss_markov_per_axis_parameters():
+    rng = np.random.default_rng(12)
+    sigma, tau, dt, n = np.array([1.0, 2.0, 4.0]), np.array([1.0, 2.0, 8.0]), 0.01, 400_000
+    x = sensors.gauss_markov(n, dt, sigma, tau, rng)
+    # T / (2 tau) >= 250 independent samples: variance within 4 relative sd (sqrt(2/250) = 9 %) of sigma^2
+    assert np.all(np.abs(x.var(axis=0) / sigma ** 2 - 1.0) < 0.35)
+    phi = np.sum(x[1:] * x[:-1], axis=0) / np.sum(x[:-1] ** 2, axis=0)
+    assert np.all(np.abs(phi - np.exp(-dt / tau)) < 2e-3)
+
+
+def test_unit_draws_scatter_around_the_datasheet_figures():
+    """A unit is not its datasheet: the residuals and the noise are log-normal around the figures, with
+    the figure as the RMS over units and the preset's spread as the sd of the log (against the preset)."""
+    preset = sensors.load_sensor_preset("bins500")
+    sp = preset.spread
+    assert sp.residual > 0.1 and sp.white > 0.1 and sp.gm_sigma > 0.1 and sp.gm_tau > 0.1
+    rng = np.random.default_rng(5)
+    units = [sensors.draw_unit_noise(preset, rng) for _ in range(2000)]
+    arw = np.concatenate([u.gyro_white for u in units])  # 6000 axis draws
+    vrw = np.concatenate([u.accel_white for u in units])
+    tau = np.concatenate([u.gyro_gm_tau_s for u in units])
+    # RMS = figure (sd of the mean square ~ sqrt((e^{4 s^2} - 1) / 6000) = 1.7 % at s = 0.2)
+    assert np.sqrt(np.mean(arw ** 2)) == pytest.approx(preset.gyro.white, rel=0.03)
+    assert np.sqrt(np.mean(vrw ** 2)) == pytest.approx(preset.accel.white, rel=0.03)
+    # sd of ln: chi with 5999 dof, relative sd 0.9 %
+    assert np.std(np.log(arw)) == pytest.approx(sp.white, rel=0.03)
+    assert np.std(np.log(tau)) == pytest.approx(sp.gm_tau, rel=0.03)
+    # the unit differs from the datasheet: at s = 0.2 a draw lies within 1 % of the figure with p = 4 %
+    assert np.mean(np.abs(arw / preset.gyro.white - 1.0) < 0.01) < 0.08
+    bias = np.concatenate([np.abs(sensors.draw_residual(preset, rng).gyro.bias) for _ in range(2000)])
+    assert np.sqrt(np.mean(bias ** 2)) == pytest.approx(preset.gyro.residual_bias, rel=0.06)
+    assert np.std(np.log(bias)) == pytest.approx(sp.residual, rel=0.03)
+    # a recording carries the realised per-axis values, not the datasheet's
+    rec = simulate("figure8", duration_s=60.0, align_s=30.0, seed=3, imu_rate_hz=100.0)
+    nz = rec.meta.true_sensor_errors["noise"]
+    assert nz["datasheet"]["gyro_arw_deg_rth"] == pytest.approx(preset.gyro.white * 60.0 / DEG_TO_RAD)
+    realised = np.array([nz["axes"][f"gyro_{a}"]["arw_deg_rth"] for a in "xyz"])
+    assert not np.allclose(realised, nz["datasheet"]["gyro_arw_deg_rth"], rtol=1e-3)
+    assert nz["gyro_arw_deg_rth"] == pytest.approx(np.sqrt(np.mean(realised ** 2)))
 
 
 def test_quantisation_residue_does_not_accumulate():

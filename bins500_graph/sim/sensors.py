@@ -10,15 +10,31 @@ temperature ``T_k`` (the pipeline of :func:`triad_output`, in this order)::
     faults: spikes (one axis of one sample), stuck axes (held at the previous output), dropped samples
 
 ``true_total = factory + residual`` (:func:`combine_calibrations`): the factory calibration comes from
-the calibration file named by the preset, the residual is drawn per seed from the preset's ranges
-(:func:`draw_residual`).  The Gauss-Markov process is sampled exactly at the IMU rate,
+the calibration file named by the preset, the residual is drawn per unit from the preset's datasheet
+figures (:func:`draw_residual`).
+
+Every figure of a preset is a *datasheet* figure (1 sigma of the class; the sources are cited in the
+preset files and ``docs/sensor-defaults.md``).  A simulated unit is not the datasheet: each unit (its
+``unit_seed``) draws its own values around the figures, log-normally with the preset's stated spread
+(``unit_spread``, the standard deviation ``s`` of the natural logarithm), with the figure as the RMS
+over units (a datasheet's 1 sigma describes the population, not one unit):
+
+* residual bias, scale, misalignment and thermal coefficients, per component: magnitude
+  ``figure * exp(s_residual n - s_residual^2)``, ``n ~ N(0, 1)``, random sign (:func:`draw_residual`);
+* white noise (ARW, VRW), Gauss-Markov sigma and correlation time, per axis:
+  ``figure * exp(s n - s^2)`` with ``s_white``, ``s_gm_sigma``, ``s_gm_tau`` (:func:`draw_unit_noise`).
+
+The realised values are recorded (:func:`noise_record`, ``meta.true_sensor_errors``), so a filter
+configured from the datasheet is never told the unit's exact noise.  The Gauss-Markov process is
+sampled exactly at the IMU rate,
 ``beta_k = phi beta_{k-1} + sigma sqrt(1 - phi^2) w_k``, ``phi = exp(-dt / tau)``, started from its
 stationary distribution; its drift is ``1 / tau`` and its diffusion ``2 sigma^2 / tau`` (continuous
 form ``d beta = -beta / tau dt + sqrt(2 sigma^2 / tau) dW``).  Quantising the running sum keeps the
 quantisation residue ``S_k - q round(S_k / q)`` within ``q / 2`` for ever: it never accumulates.
 
-Presets are YAML files in ``bins500_graph/data/sensors/`` (``bins500``: FOG unit, ``mems``: tactical
-MEMS) with human units in the keys, converted to SI once in :func:`load_sensor_preset`.
+Presets are YAML files in ``bins500_graph/data/sensors/`` (``bins500``: FOG unit, ``navgrade``: the
+same FOG figures with an RTK receiver, ``mems``: tactical MEMS) with human units in the keys, converted
+to SI once in :func:`load_sensor_preset` (schema version 2: one datasheet figure per key).
 
 References
 ----------
@@ -52,18 +68,18 @@ FIX_CODES = {"none": 0, "single": 1, "dgnss": 2, "rtk_float": 3, "rtk_fixed": 4}
 
 # file keys per triad: (key, SI factor, is a [lo, hi] range)
 _TRIAD_KEYS = {
-    "gyro": {"residual_bias_dph": (DPH_TO_RPS, True), "residual_scale_ppm": (PPM_TO_UNIT, True),
-             "residual_misalign_arcsec": (ARCSEC_TO_RAD, True),
-             "residual_bias_temp_dph_per_c": (DPH_TO_RPS, True),
-             "residual_scale_temp_ppm_per_c": (PPM_TO_UNIT, True),
+    "gyro": {"residual_bias_dph": (DPH_TO_RPS, False), "residual_scale_ppm": (PPM_TO_UNIT, False),
+             "residual_misalign_arcsec": (ARCSEC_TO_RAD, False),
+             "residual_bias_temp_dph_per_c": (DPH_TO_RPS, False),
+             "residual_scale_temp_ppm_per_c": (PPM_TO_UNIT, False),
              "gm_sigma_dph": (DPH_TO_RPS, False), "gm_tau_s": (1.0, False),
              "arw_deg_rth": (DEG_RTH_TO_RAD_RTS, False), "quantum_arcsec": (ARCSEC_TO_RAD, False),
              "spike_per_h": (1.0, False), "spike_deg": (DEG_TO_RAD, False), "stuck_per_h": (1.0, False),
              "stuck_samples": (1.0, True)},
-    "accel": {"residual_bias_mg": (MG_TO_MPS2, True), "residual_scale_ppm": (PPM_TO_UNIT, True),
-              "residual_misalign_arcsec": (ARCSEC_TO_RAD, True),
-              "residual_bias_temp_mg_per_c": (MG_TO_MPS2, True),
-              "residual_scale_temp_ppm_per_c": (PPM_TO_UNIT, True),
+    "accel": {"residual_bias_mg": (MG_TO_MPS2, False), "residual_scale_ppm": (PPM_TO_UNIT, False),
+              "residual_misalign_arcsec": (ARCSEC_TO_RAD, False),
+              "residual_bias_temp_mg_per_c": (MG_TO_MPS2, False),
+              "residual_scale_temp_ppm_per_c": (PPM_TO_UNIT, False),
               "gm_sigma_mg": (MG_TO_MPS2, False), "gm_tau_s": (1.0, False),
               "vrw_mps_rth": (MPS_RTH_TO_MPS_RTS, False), "quantum_mps": (1.0, False),
               "spike_per_h": (1.0, False), "spike_mps": (1.0, False), "stuck_per_h": (1.0, False),
@@ -75,34 +91,36 @@ _SECTION_KEYS = {
     "gnss": ("sd_horizontal_m", "sd_vertical_m", "sd_vel_mps", "fix", "num_sats", "outlier_fraction",
              "outlier_m"),
     "installation": ("boresight_rpy_deg", "lever_imu_to_ant_m"),
+    "unit_spread": ("residual_ln_sd", "white_ln_sd", "gm_sigma_ln_sd", "gm_tau_ln_sd"),
 }
-_TOP_KEYS = ("schema_version", "name", "model", "gnss_receiver", "factory_calibration", "gyro", "accel",
-             "imu", "temperature", "gnss", "installation")
+_TOP_KEYS = ("schema_version", "name", "model", "gnss_receiver", "factory_calibration", "unit_spread", "gyro",
+             "accel", "imu", "temperature", "gnss", "installation")
+PRESET_SCHEMA_VERSION = 2
 
 
 @dataclass(frozen=True)
 class TriadNoise:
-    """Stochastic and residual-range parameters of one triad, SI.
+    """Datasheet figures of one triad, SI (a unit draws its own values around them).
 
     Attributes
     ----------
-    residual_bias, residual_scale, residual_misalign, residual_bias_temp, residual_scale_temp : (2,)
-        Magnitude ranges [lo, hi] of the residual (post-factory) errors: bias [rad/s or m/s^2], scale
-        [-], misalignment [rad], thermal bias [unit/deg C], thermal scale [1/deg C].
-    gm_sigma : float  Gauss-Markov steady-state sigma [rad/s or m/s^2]
+    residual_bias, residual_scale, residual_misalign, residual_bias_temp, residual_scale_temp : float
+        1-sigma figures of the residual (post-factory) errors per component: bias [rad/s or m/s^2],
+        scale [-], misalignment [rad], thermal bias [unit/deg C], thermal scale [1/deg C].
+    gm_sigma : float  Gauss-Markov steady-state sigma (in-run bias instability) [rad/s or m/s^2]
     gm_tau_s : float  correlation time [s]
-    white : float  white-noise density [rad/sqrt(s) or m/s/sqrt(s)]
+    white : float  white-noise density (ARW or VRW) [rad/sqrt(s) or m/s/sqrt(s)]
     quantum : float  increment quantum [rad or m/s]; 0 turns quantisation off
     spike_per_h, stuck_per_h : float  fault rates [1/h]
     spike_size : float  maximum spike [rad or m/s]
     stuck_samples : (2,)  range of stuck lengths [samples]
     """
 
-    residual_bias: tuple = (0.0, 0.0)
-    residual_scale: tuple = (0.0, 0.0)
-    residual_misalign: tuple = (0.0, 0.0)
-    residual_bias_temp: tuple = (0.0, 0.0)
-    residual_scale_temp: tuple = (0.0, 0.0)
+    residual_bias: float = 0.0
+    residual_scale: float = 0.0
+    residual_misalign: float = 0.0
+    residual_bias_temp: float = 0.0
+    residual_scale_temp: float = 0.0
     gm_sigma: float = 0.0
     gm_tau_s: float = 1.0
     white: float = 0.0
@@ -111,6 +129,27 @@ class TriadNoise:
     spike_size: float = 0.0
     stuck_per_h: float = 0.0
     stuck_samples: tuple = (1, 1)
+
+
+@dataclass(frozen=True)
+class UnitSpread:
+    """How far a simulated unit lies from its datasheet: standard deviations of ``ln(value / figure)``.
+
+    ``residual``: every residual calibration component (bias, scale, misalignment, thermal terms);
+    ``white``: ARW / VRW per axis; ``gm_sigma``, ``gm_tau``: the Gauss-Markov sigma and correlation
+    time per axis.  0 gives the datasheet figure itself (magnitude; the residuals keep a random sign).
+    """
+
+    residual: float = 0.0
+    white: float = 0.0
+    gm_sigma: float = 0.0
+    gm_tau: float = 0.0
+
+    def to_dict(self) -> dict:
+        return {"distribution": "log-normal: value = figure * exp(ln_sd * n - ln_sd^2), n ~ N(0, 1) (RMS over "
+                                "units = figure)",
+                "residual_ln_sd": self.residual, "white_ln_sd": self.white, "gm_sigma_ln_sd": self.gm_sigma,
+                "gm_tau_ln_sd": self.gm_tau}
 
 
 @dataclass(frozen=True)
@@ -132,6 +171,7 @@ class SensorPreset:
     boresight_rpy: np.ndarray
     lever_imu_to_ant_b: np.ndarray
     file: dict
+    spread: UnitSpread = UnitSpread()
 
     def triad(self, name: str) -> TriadNoise:
         return {"gyro": self.gyro, "accel": self.accel}[name]
@@ -180,8 +220,11 @@ def sensor_preset_from_dict(d: dict, path=None) -> SensorPreset:
     Bins500Error
         Unknown or missing key, wrong type, bad range; one line naming the file and the key.
     """
+    if isinstance(d, dict) and d.get("schema_version") == 1:
+        _fail("schema_version 1 (residual ranges) is no longer read: give one datasheet figure per key and a "
+              "unit_spread section (schema_version 2, see bins500_graph/data/sensors/bins500.yaml)", path)
     _check_keys(d, _TOP_KEYS, "preset", path)
-    if d["schema_version"] != 1:
+    if d["schema_version"] != PRESET_SCHEMA_VERSION:
         _fail(f"schema_version: unsupported {d['schema_version']!r}", path)
     triads = {}
     for triad, keys in _TRIAD_KEYS.items():
@@ -231,6 +274,10 @@ def sensor_preset_from_dict(d: dict, path=None) -> SensorPreset:
             "num_sats": _range(g["num_sats"], "gnss.num_sats", path),
             "outlier_fraction": _num(g["outlier_fraction"], "gnss.outlier_fraction", path),
             "outlier_m": _range(g["outlier_m"], "gnss.outlier_m", path)}
+    sp = d["unit_spread"]
+    spread = {k: _num(sp[k], f"unit_spread.{k}", path) for k in _SECTION_KEYS["unit_spread"]}
+    if any(v < 0.0 or v > 2.0 for v in spread.values()):
+        _fail("unit_spread: every ln_sd must lie in [0, 2]", path)
     inst = d["installation"]
     boresight = np.array([_num(v, "installation.boresight_rpy_deg", path) for v in inst["boresight_rpy_deg"]])
     lever = np.array([_num(v, "installation.lever_imu_to_ant_m", path) for v in inst["lever_imu_to_ant_m"]])
@@ -241,7 +288,9 @@ def sensor_preset_from_dict(d: dict, path=None) -> SensorPreset:
                         accel=triads["accel"],
                         dropped_per_h=_num(d["imu"]["dropped_per_h"], "imu.dropped_per_h", path),
                         temperature=temperature, gnss=gnss, boresight_rpy=boresight * DEG_TO_RAD,
-                        lever_imu_to_ant_b=lever, file=d)
+                        lever_imu_to_ant_b=lever, file=d,
+                        spread=UnitSpread(residual=spread["residual_ln_sd"], white=spread["white_ln_sd"],
+                                          gm_sigma=spread["gm_sigma_ln_sd"], gm_tau=spread["gm_tau_ln_sd"]))
 
 
 def load_sensor_preset(name_or_path: str | os.PathLike) -> SensorPreset:
@@ -259,25 +308,65 @@ def load_sensor_preset(name_or_path: str | os.PathLike) -> SensorPreset:
 
 
 # ---------------------------------------------------------------------------- residual calibration
-def _signed(rng: np.random.Generator, lo_hi: tuple, size) -> np.ndarray:
-    return rng.uniform(lo_hi[0], lo_hi[1], size) * rng.choice([-1.0, 1.0], size)
+def _lognormal(rng: np.random.Generator, figure: float, ln_sd: float, size) -> np.ndarray:
+    """``figure * exp(ln_sd * n - ln_sd^2)``, ``n ~ N(0, 1)``: log-normal with the RMS ``figure`` over
+    units (the datasheet's 1 sigma; the median is ``figure * exp(-ln_sd^2)``); the draw is made even
+    when ``ln_sd`` is 0."""
+    return figure * np.exp(ln_sd * rng.standard_normal(size) - ln_sd ** 2)
+
+
+def _signed(rng: np.random.Generator, figure: float, ln_sd: float, size) -> np.ndarray:
+    return _lognormal(rng, figure, ln_sd, size) * rng.choice([-1.0, 1.0], size)
 
 
 def draw_residual(preset: SensorPreset, rng: np.random.Generator) -> Calibration:
-    """Residual (post-factory) calibration errors drawn from the preset's ranges: magnitude uniform in
-    [lo, hi], random sign, per component; thermal reference as the factory's (set by the caller)."""
+    """Residual (post-factory) calibration errors of one unit around the preset's datasheet figures:
+    per component a log-normal magnitude ``figure * exp(s n - s^2)`` (``s =
+    unit_spread.residual_ln_sd``; RMS over units = figure) with a random sign; thermal reference as the factory's (set by the caller)."""
+    s = preset.spread.residual
     triads = {}
     for name in ("gyro", "accel"):
         p = preset.triad(name)
         misalign = np.zeros((3, 3))
-        values = _signed(rng, p.residual_misalign, 6)
+        values = _signed(rng, p.residual_misalign, s, 6)
         for (i, j), v in zip(MISALIGN_PAIRS, values):
             misalign[i, j] = v
-        triads[name] = TriadCalibration(bias=_signed(rng, p.residual_bias, 3),
-                                        scale=_signed(rng, p.residual_scale, 3), misalign=misalign,
-                                        bias_temp=_signed(rng, p.residual_bias_temp, 3),
-                                        scale_temp=_signed(rng, p.residual_scale_temp, 3))
+        triads[name] = TriadCalibration(bias=_signed(rng, p.residual_bias, s, 3),
+                                        scale=_signed(rng, p.residual_scale, s, 3), misalign=misalign,
+                                        bias_temp=_signed(rng, p.residual_bias_temp, s, 3),
+                                        scale_temp=_signed(rng, p.residual_scale_temp, s, 3))
     return Calibration(gyro=triads["gyro"], accel=triads["accel"])
+
+
+@dataclass(frozen=True)
+class UnitNoise:
+    """The noise one simulated unit realises, per axis (3,), SI: white-noise density, Gauss-Markov sigma
+    and correlation time of each triad."""
+
+    gyro_white: np.ndarray
+    gyro_gm_sigma: np.ndarray
+    gyro_gm_tau_s: np.ndarray
+    accel_white: np.ndarray
+    accel_gm_sigma: np.ndarray
+    accel_gm_tau_s: np.ndarray
+
+    def triad(self, name: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(white, gm_sigma, gm_tau_s)`` of ``"gyro"`` or ``"accel"``."""
+        return getattr(self, f"{name}_white"), getattr(self, f"{name}_gm_sigma"), getattr(self, f"{name}_gm_tau_s")
+
+
+def draw_unit_noise(preset: SensorPreset, rng: np.random.Generator) -> UnitNoise:
+    """One unit's noise around the preset's datasheet figures: per axis ``figure * exp(s n - s^2)`` with the
+    preset's ``unit_spread`` (white, gm_sigma, gm_tau); the draws are made in a fixed order whatever
+    the spreads, so a preset with another spread keeps the same normal variates."""
+    sp = preset.spread
+    out = {}
+    for name in ("gyro", "accel"):
+        p = preset.triad(name)
+        out[f"{name}_white"] = _lognormal(rng, p.white, sp.white, 3)
+        out[f"{name}_gm_sigma"] = _lognormal(rng, p.gm_sigma, sp.gm_sigma, 3)
+        out[f"{name}_gm_tau_s"] = _lognormal(rng, p.gm_tau_s, sp.gm_tau, 3)
+    return UnitNoise(**out)
 
 
 def combine_calibrations(factory: Calibration, residual: Calibration, **fields: Any) -> Calibration:
@@ -339,9 +428,10 @@ class TemperatureProfile:
 
 
 # ---------------------------------------------------------------------------- stochastic parts
-def gauss_markov(n: int, dt: float, sigma: float, tau_s: float, rng: np.random.Generator,
-                 axes: int = 3) -> np.ndarray:
+def gauss_markov(n: int, dt: float, sigma, tau_s, rng: np.random.Generator, axes: int = 3) -> np.ndarray:
     """First-order Gauss-Markov sequence sampled exactly every ``dt``, stationary from the start.
+
+    ``sigma`` and ``tau_s`` are scalars or one value per axis.
 
     Returns
     -------
@@ -349,13 +439,16 @@ def gauss_markov(n: int, dt: float, sigma: float, tau_s: float, rng: np.random.G
         Row 0 is the state at the start; row ``k`` the value during sample ``k`` (ending at ``k dt``).
     """
     out = np.zeros((n + 1, axes))
-    if sigma == 0.0 or n == 0:
+    sigma = np.broadcast_to(np.asarray(sigma, float), (axes,))
+    tau_s = np.broadcast_to(np.asarray(tau_s, float), (axes,))
+    if not np.any(sigma) or n == 0:
         return out
-    phi = np.exp(-dt / tau_s)
-    drive = sigma * np.sqrt(-np.expm1(-2.0 * dt / tau_s))  # sigma sqrt(1 - phi^2), accurate for dt << tau
     out[0] = sigma * rng.standard_normal(axes)
     w = rng.standard_normal((n, axes))
-    out[1:], _ = lfilter([drive], [1.0, -phi], w, axis=0, zi=(phi * out[0])[None, :])
+    for j in range(axes):
+        phi = np.exp(-dt / tau_s[j])
+        drive = sigma[j] * np.sqrt(-np.expm1(-2.0 * dt / tau_s[j]))  # sigma sqrt(1 - phi^2), accurate for dt << tau
+        out[1:, j], _ = lfilter([drive], [1.0, -phi], w[:, j], zi=[phi * out[0, j]])
     return out
 
 
@@ -369,7 +462,7 @@ def quantise_running_sum(increments: np.ndarray, quantum: float) -> np.ndarray:
 
 
 def triad_output(true_inc: np.ndarray, dt: np.ndarray, temp_c: np.ndarray | None, cal: TriadCalibration,
-                 gm_bias: np.ndarray | None, white: float, quantum: float,
+                 gm_bias: np.ndarray | None, white, quantum: float,
                  rng: np.random.Generator | None) -> np.ndarray:
     """One triad's output before faults (see the module docstring for the pipeline).
 
@@ -380,7 +473,7 @@ def triad_output(true_inc: np.ndarray, dt: np.ndarray, temp_c: np.ndarray | None
     temp_c : (k,) ndarray or None  temperature [deg C]
     cal : TriadCalibration  the unit's true total parameters
     gm_bias : (k, 3) ndarray or None  Gauss-Markov bias during each sample [rad/s or m/s^2]
-    white : float  white-noise density [unit/sqrt(s)]
+    white : float or (3,) ndarray  white-noise density [unit/sqrt(s)], one value or one per axis
     quantum : float  [rad or m/s]; 0 for none
     rng : Generator  for the white noise (may be None when ``white`` is 0)
     """
@@ -390,8 +483,9 @@ def triad_output(true_inc: np.ndarray, dt: np.ndarray, temp_c: np.ndarray | None
         out[lo:hi] = cal.raw_from_true(true_inc[lo:hi], dt[lo:hi], None if temp_c is None else temp_c[lo:hi])
     if gm_bias is not None:
         out += gm_bias * dt[:, None]
-    if white > 0.0:
-        out += white * np.sqrt(dt)[:, None] * rng.standard_normal(true_inc.shape)
+    white = np.broadcast_to(np.asarray(white, float), (3,))
+    if np.any(white > 0.0):
+        out += white[None, :] * np.sqrt(dt)[:, None] * rng.standard_normal(true_inc.shape)
     return quantise_running_sum(out, quantum)
 
 
@@ -457,28 +551,55 @@ def inject_faults(gyro: np.ndarray, accel: np.ndarray, t_s: np.ndarray, preset: 
     return out["gyro"], out["accel"], keep, faults
 
 
-def noise_record(preset: SensorPreset) -> dict:
-    """The stochastic parameters in human units for ``meta.true_sensor_errors["noise"]``."""
+def _rms(v) -> float:
+    return float(np.sqrt(np.mean(np.square(v))))
+
+
+def noise_record(preset: SensorPreset, unit: UnitNoise | None = None) -> dict:
+    """The unit's stochastic parameters in human units for ``meta.true_sensor_errors["noise"]``.
+
+    The scalar keys summarise the three axes of a triad (densities and sigmas: RMS over the axes, the
+    correlation time: geometric mean, the drift ``1 / tau`` and diffusion ``2 sigma^2 / tau`` of those
+    summaries); ``axes`` holds the
+    realised value of every axis, ``datasheet`` the preset's figures the unit was drawn around and
+    ``unit_spread`` how.  ``unit`` None: the datasheet figures themselves (an ideal drive's record).
+    """
     g, a = preset.gyro, preset.accel
-    return {
-        "gyro_arw_deg_rth": g.white / DEG_RTH_TO_RAD_RTS,
-        "gyro_bias_instability_dph": g.gm_sigma * RPS_TO_DPH,
-        "gyro_gm_sigma_dph": g.gm_sigma * RPS_TO_DPH,
-        "gyro_gm_tau_s": g.gm_tau_s,
-        "gyro_gm_drift_per_s": 1.0 / g.gm_tau_s,
-        "gyro_gm_diffusion_rad2_per_s3": 2.0 * g.gm_sigma ** 2 / g.gm_tau_s,
-        "gyro_quantum_arcsec": g.quantum * RAD_TO_ARCSEC,
-        "accel_vrw_mps_rth": a.white / MPS_RTH_TO_MPS_RTS,
-        "accel_bias_instability_mg": a.gm_sigma * MPS2_TO_MG,
-        "accel_gm_sigma_mg": a.gm_sigma * MPS2_TO_MG,
-        "accel_gm_tau_s": a.gm_tau_s,
-        "accel_gm_drift_per_s": 1.0 / a.gm_tau_s,
-        "accel_gm_diffusion_m2_per_s5": 2.0 * a.gm_sigma ** 2 / a.gm_tau_s,
-        "accel_quantum_mps": a.quantum,
-        "quantisation": "running sum of increments quantised (residue bounded by quantum/2)",
-        "gm_model": "beta_k = exp(-dt/tau) beta_{k-1} + sigma sqrt(1 - exp(-2 dt/tau)) w_k at the IMU rate; "
-                    "truth columns gyro_gm_x..z [rad/s], accel_gm_x..z [m/s^2]",
-    }
+    if unit is None:
+        unit = UnitNoise(*(np.full(3, v) for v in (g.white, g.gm_sigma, g.gm_tau_s, a.white, a.gm_sigma, a.gm_tau_s)))
+    rec = {}
+    for name, p, white_key, white_f, rate_f, rate_u in (
+            ("gyro", g, "arw_deg_rth", DEG_RTH_TO_RAD_RTS, RPS_TO_DPH, "dph"),
+            ("accel", a, "vrw_mps_rth", MPS_RTH_TO_MPS_RTS, MPS2_TO_MG, "mg")):
+        white, sig, tau = unit.triad(name)
+        diff_unit = "rad2_per_s3" if name == "gyro" else "m2_per_s5"
+        rec[f"{name}_{white_key}"] = _rms(white) / white_f
+        rec[f"{name}_bias_instability_{rate_u}"] = _rms(sig) * rate_f
+        rec[f"{name}_gm_sigma_{rate_u}"] = _rms(sig) * rate_f
+        tau_g = float(np.exp(np.mean(np.log(tau))))
+        rec[f"{name}_gm_tau_s"] = tau_g
+        rec[f"{name}_gm_drift_per_s"] = 1.0 / tau_g
+        rec[f"{name}_gm_diffusion_{diff_unit}"] = 2.0 * _rms(sig) ** 2 / tau_g
+    rec["gyro_quantum_arcsec"] = g.quantum * RAD_TO_ARCSEC
+    rec["accel_quantum_mps"] = a.quantum
+    rec["axes"] = {}
+    for name, white_key, white_f, rate_f, rate_u in (("gyro", "arw_deg_rth", DEG_RTH_TO_RAD_RTS, RPS_TO_DPH, "dph"),
+                                                     ("accel", "vrw_mps_rth", MPS_RTH_TO_MPS_RTS, MPS2_TO_MG, "mg")):
+        white, sig, tau = unit.triad(name)
+        for j, axis in enumerate(AXES):
+            rec["axes"][f"{name}_{axis}"] = {white_key: float(white[j] / white_f),
+                                             f"gm_sigma_{rate_u}": float(sig[j] * rate_f),
+                                             "gm_tau_s": float(tau[j])}
+    rec["datasheet"] = {"gyro_arw_deg_rth": g.white / DEG_RTH_TO_RAD_RTS, "gyro_gm_sigma_dph": g.gm_sigma * RPS_TO_DPH,
+                        "gyro_gm_tau_s": g.gm_tau_s, "accel_vrw_mps_rth": a.white / MPS_RTH_TO_MPS_RTS,
+                        "accel_gm_sigma_mg": a.gm_sigma * MPS2_TO_MG, "accel_gm_tau_s": a.gm_tau_s}
+    rec["unit_spread"] = preset.spread.to_dict()
+    rec["summary"] = ("per triad: densities and sigmas RMS over the axes, tau the geometric mean, drift 1/tau and "
+                      "diffusion 2 sigma^2/tau of those summaries; per axis in 'axes'")
+    rec["quantisation"] = "running sum of increments quantised (residue bounded by quantum/2)"
+    rec["gm_model"] = ("beta_k = exp(-dt/tau) beta_{k-1} + sigma sqrt(1 - exp(-2 dt/tau)) w_k at the IMU rate, per "
+                       "axis; truth columns gyro_gm_x..z [rad/s], accel_gm_x..z [m/s^2]")
+    return rec
 
 
 def ideal_preset(preset: SensorPreset) -> SensorPreset:

@@ -9,8 +9,10 @@ every injected error is recorded in ``meta.true_sensor_errors``:
 ``residual``
     The residual part alone (what a post-drive calibration should find relative to the factory file).
 ``noise``
-    Gauss-Markov sigma, correlation time, drift ``1/tau`` and diffusion ``2 sigma^2 / tau``; ARW, VRW;
-    quanta.
+    The unit's realised noise (drawn per ``unit_seed`` around the preset's datasheet figures, see
+    :mod:`bins500_graph.sim.sensors`): ARW, VRW, Gauss-Markov sigma, correlation time, drift ``1/tau``
+    and diffusion ``2 sigma^2 / tau`` per triad (summaries) and per axis (``axes``); the datasheet
+    figures and the spread they were drawn with; quanta.
 ``faults``
     ``{"t_s", "sensor", "axis", "kind", "size", "unit"}`` per spike, stuck axis, dropped sample.
 ``gnss_outliers``, ``gnss_outages``, ``gnss_noise``, ``temperature``
@@ -73,7 +75,7 @@ from bins500_graph.io.mcap import read_info, write_recording
 
 log = logging.getLogger(__name__)
 
-GENERATOR_VERSION = "sim-3"  # bump when the same inputs would give different arrays
+GENERATOR_VERSION = "sim-4"  # bump when the same inputs would give different arrays
 DEFAULT_ORIGIN_LLA_DEG = (55.98, 37.18, 200.0)  # Zelenograd, where the paper's unit was built
 # 2026-06-01T08:00:00 GPST, counted in ns from the GPS epoch 1980-01-06 (the package convention)
 _GPS_EPOCH = _dt.datetime(1980, 1, 6, tzinfo=_dt.timezone.utc)
@@ -81,7 +83,11 @@ T0_NS = int((_dt.datetime(2026, 6, 1, 8, 0, 0, tzinfo=_dt.timezone.utc) - _GPS_E
 GM_COLUMNS = ("gyro_gm_x", "gyro_gm_y", "gyro_gm_z", "accel_gm_x", "accel_gm_y", "accel_gm_z")
 TRUTH_SIM_COLUMNS = TRUTH_COLUMNS + GM_COLUMNS
 # independent random streams (SeedSequence children), by name
-_STREAMS = ("residual", "temperature", "gyro_gm", "accel_gm", "gyro_white", "accel_white", "faults", "gnss")
+# (appended names leave the earlier children unchanged)
+_STREAMS = ("residual", "temperature", "gyro_gm", "accel_gm", "gyro_white", "accel_white", "faults", "gnss",
+            "unit_noise")
+# the unit's own properties (follow unit_seed): residual calibration and the noise drawn around the datasheet
+_UNIT_STREAMS = ("residual", "unit_noise")
 
 
 def _streams(seed: int) -> dict[str, np.random.Generator]:
@@ -140,9 +146,11 @@ def simulate(profile: str = "demo", *, duration_s: float | None = None, align_s:
     sensor : str
         Preset name (``bins500``, ``mems``) or a preset YAML path.
     unit_seed : int, optional
-        Draws the unit's residual calibration from this seed instead of ``seed``: drives with the
-        same ``unit_seed`` and different ``seed`` are the same unit (same true calibration) with
-        new manoeuvres, noise, temperature ripple and GNSS errors.  ``None`` (default): ``seed``.
+        Draws the unit (its residual calibration and the noise parameters it realises around the
+        preset's datasheet figures) from this seed instead of ``seed``: drives with the same
+        ``unit_seed`` and different ``seed`` are the same unit (same true calibration, ARW, VRW,
+        Gauss-Markov sigma and tau) with new manoeuvres, noise samples, temperature ripple and GNSS
+        errors.  ``None`` (default): ``seed``.
 
     Returns
     -------
@@ -167,7 +175,8 @@ def simulate(profile: str = "demo", *, duration_s: float | None = None, align_s:
         preset = _sensors.ideal_preset(preset)
     rngs = _streams(seed)
     if unit_seed is not None:
-        rngs["residual"] = _streams(int(unit_seed))["residual"]
+        unit_rngs = _streams(int(unit_seed))
+        rngs.update({name: unit_rngs[name] for name in _UNIT_STREAMS})
 
     R_vb = rpy_to_R(*preset.boresight_rpy)
     lever_b = preset.lever_imu_to_ant_b.copy()
@@ -190,6 +199,7 @@ def simulate(profile: str = "demo", *, duration_s: float | None = None, align_s:
     sim_provenance = {"kind": "simulated", "unit_model": model,
                       "software": f"bins500-graph {__version__}", "generator_version": GENERATOR_VERSION,
                       "notes": f"true parameters of the simulated unit (profile {profile}, seed {seed})"}
+    unit = _sensors.draw_unit_noise(preset, rngs["unit_noise"])
     gm_gyro = np.zeros((n_imu + 1, 3))
     gm_accel = np.zeros((n_imu + 1, 3))
     faults: list = []
@@ -207,14 +217,14 @@ def simulate(profile: str = "demo", *, duration_s: float | None = None, align_s:
                                               provenance=dict(sim_provenance))
         # generate from exactly the values the record holds (file form rounds to 12 digits)
         true_total = calibration_from_dict(calibration_to_dict(total))
-        gm_gyro = _sensors.gauss_markov(n_imu, 1.0 / imu_rate, preset.gyro.gm_sigma, preset.gyro.gm_tau_s,
+        gm_gyro = _sensors.gauss_markov(n_imu, 1.0 / imu_rate, unit.gyro_gm_sigma, unit.gyro_gm_tau_s,
                                         rngs["gyro_gm"])
-        gm_accel = _sensors.gauss_markov(n_imu, 1.0 / imu_rate, preset.accel.gm_sigma, preset.accel.gm_tau_s,
+        gm_accel = _sensors.gauss_markov(n_imu, 1.0 / imu_rate, unit.accel_gm_sigma, unit.accel_gm_tau_s,
                                          rngs["accel_gm"])
         gyro_raw = _sensors.triad_output(dtheta_true, dt, temp_imu, true_total.gyro, gm_gyro[1:],
-                                         preset.gyro.white, preset.gyro.quantum, rngs["gyro_white"])
+                                         unit.gyro_white, preset.gyro.quantum, rngs["gyro_white"])
         accel_raw = _sensors.triad_output(dv_true, dt, temp_imu, true_total.accel, gm_accel[1:],
-                                          preset.accel.white, preset.accel.quantum, rngs["accel_white"])
+                                          unit.accel_white, preset.accel.quantum, rngs["accel_white"])
         gyro_raw, accel_raw, keep, faults = _sensors.inject_faults(gyro_raw, accel_raw, t_imu, preset,
                                                                    rngs["faults"])
     imu_cols = {"dt": dt[keep]}
@@ -257,7 +267,7 @@ def simulate(profile: str = "demo", *, duration_s: float | None = None, align_s:
     true_errors = {
         "calibration": calibration_to_dict(true_total),
         "residual": calibration_to_dict(residual),
-        "noise": _sensors.noise_record(preset),
+        "noise": _sensors.noise_record(preset, None if ideal else unit),
         "faults": faults,
         "gnss_outliers": outliers,
         "gnss_outages": [{"start_s": s, "end_s": e} for s, e in outages],
