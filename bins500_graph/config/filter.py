@@ -243,6 +243,7 @@ class FilterSettings:
     gnss: GnssSettings
     robust: RobustSettings
     strapdown_method: str  # strapdown.method (config.strapdown.StrapdownSettings): rate, two_sample, high_order
+    tune: str = "none"  # "auto": noise identified from the drive's standstills before the run (the commands do it)
 
     @classmethod
     def from_config(cls, config: Mapping[str, Any] | None) -> "FilterSettings":
@@ -257,4 +258,4 @@ class FilterSettings:
                    prior=PriorSettings.from_section(f["prior"]),
                    init_truth=InitTruthSettings.from_section(f["init_truth"]),
                    gnss=GnssSettings.from_section(f["gnss"]), robust=RobustSettings.from_section(f["robust"]),
-                   strapdown_method=StrapdownSettings.from_config(config).method)
+                   strapdown_method=StrapdownSettings.from_config(config).method, tune=str(f["tune"]))

@@ -39,28 +39,37 @@ alignment:
                                      # standstill when it is 5 sigma beyond the prior (flagged; the
                                      # accelerometer bias sigma widened to it)
   coarse_att_sd_floor_deg: 0.01      # lower bound of the coarse-alignment attitude sigma
+# Noise, drift and priors: the published figures of the BINS-500 class, 1 sigma, not the simulator's unit
+# (docs/sensor-defaults.md: the table, the sources, what is assumed).  [P] the BINS-500 paper (shared/seed):
+# FOG residual drift 0.1-0.3 deg/h, accelerometers about 1e-4 g; [H9] Honeywell HG9900 (navigation-grade
+# RLG): ARW 0.002 deg/rth, bias 0.0035 deg/h, accelerometer scale factor 100 ppm; [RF] a navigation-grade
+# FOG: bias instability 0.009 deg/h at ARW 0.0093 deg/rth; [H17] HG1700 VRW 0.020 m/s/rth; [FS] iMAR
+# IMU-FSAS VRW 0.03 m/s/rth.  `filter.tune: auto` (or --tune auto) replaces noise and drift_model by what
+# the drive's standstills identify.
+tune: none                           # none, or auto: ARW/VRW (and the bias drift where the standstills
+                                     # bound it) identified from the drive's standstills before the run
 noise:
-  gyro_arw_deg_rth: 0.004            # angle random walk [deg/sqrt(h)] (BINS-500 class FOG)
-  accel_vrw_mps_rth: 0.01            # velocity random walk [(m/s)/sqrt(h)] (about 17 ug/rtHz)
+  gyro_arw_deg_rth: 0.005            # angle random walk [deg/sqrt(h)]: between [H9] 0.002 and [RF] 0.0093
+  accel_vrw_mps_rth: 0.01            # velocity random walk [(m/s)/sqrt(h)]: below [H17] 0.020 and [FS] 0.03
 drift_model:
   drift_model_scale: 1.0             # multiplies every drift and diffusion coefficient (sweeps)
   gyro_bias_drift_per_h: 0.0         # Gauss-Markov coefficient beta = 1/tau [1/h]; 0 = random walk
-  gyro_bias_diffusion_dph_per_rth: 0.02     # driving-noise density sqrt(q) [(deg/h)/sqrt(h)]
-                                     # (0.02 = sqrt(2 sigma^2 / tau) of 0.01 deg/h, 1800 s)
+  gyro_bias_diffusion_dph_per_rth: 0.02     # driving-noise density sqrt(q) [(deg/h)/sqrt(h)]: sqrt(2 sigma^2 / tau)
+                                     # of the class's in-run instability 0.01 deg/h ([H9] 0.0035, [RF] 0.009)
+                                     # over an assumed 1800 s
   accel_bias_drift_per_h: 0.0        # [1/h]
-  accel_bias_diffusion_mg_per_rth: 0.015    # [mg/sqrt(h)] (0.005 mg, 900 s)
+  accel_bias_diffusion_mg_per_rth: 0.015    # [mg/sqrt(h)]: 0.005 mg over 900 s (assumed: a fifth of [H9]'s 25 ug)
   scale_diffusion_ppm_per_rth: 0.0   # scale-factor random walk [ppm/sqrt(h)] (both triads)
   misalign_diffusion_arcsec_per_rth: 0.0    # misalignment random walk [arcsec/sqrt(h)]
 prior:                               # residual sensor errors at start, 1-sigma (after the calibration applied)
-  use_calibration_sd: false          # true: take the calibration file's sigmas where it has them
-                                     # (the demo unit's factory file states 100 ppm gyro scale sigma, but
-                                     # the simulator's residuals reach 300 ppm: the defaults below cover them)
-  gyro_bias_sd_dph: 0.21             # defaults: the RMS of the bins500 simulator preset's residuals
-  accel_bias_sd_mg: 0.11             # (uniform magnitudes in [lo, hi]: sqrt((lo^2 + lo hi + hi^2) / 3))
-  gyro_scale_sd_ppm: 220.0
-  accel_scale_sd_ppm: 110.0
-  gyro_misalign_sd_arcsec: 38.0
-  accel_misalign_sd_arcsec: 38.0
+  use_calibration_sd: false          # true: take the calibration file's sigmas where it has them (a unit's
+                                     # file may be tighter than its class: the demo unit's states 100 ppm)
+  gyro_bias_sd_dph: 0.2              # [P] 0.1-0.3 deg/h: the centre
+  accel_bias_sd_mg: 0.1              # [P] about 1e-4 g
+  gyro_scale_sd_ppm: 200.0           # assumed ([P] gives none): between [H9]'s RLG 5 ppm and a MEMS 500 ppm
+  accel_scale_sd_ppm: 100.0          # [H9] 100 ppm
+  gyro_misalign_sd_arcsec: 35.0      # assumed: residual after a factory calibration
+  accel_misalign_sd_arcsec: 35.0     # assumed
 init_truth:                          # init = truth: sigma of the initial navigation state
   pos_sd_m: 0.01
   vel_sd_mps: 0.005
@@ -99,6 +108,7 @@ robust:
                                      # filter/nonfinite_reset); false: stop with a one-line error
 _schema:
   model: {choices: [phi, bins500-17]}
+  tune: {choices: [none, auto]}
   state_set: {choices: [nav15, scale21, scale_misalign27, misalign27, scale_zmisalign29, full33]}
   output_rate_hz: {min: 0.0}
   covariance_rate_hz: {min: 0.0}

@@ -18,13 +18,14 @@ bias:
   accel_diffusion_mg_per_rth: 0.002  # [mg/sqrt(h)]
   near_constant_gyro_dph_per_rth: 0.0002   # near_constant: tiny random walk [(deg/h)/sqrt(h)]
   near_constant_accel_mg_per_rth: 0.0002   # [mg/sqrt(h)]
-prior:                               # used where the calibration file carries no sigma
-  gyro_bias_sd_dph: 0.2              # residual bias after the prefilter, first keyframe
-  accel_bias_sd_mg: 0.2
-  gyro_scale_sd_ppm: 100.0
-  accel_scale_sd_ppm: 200.0
-  gyro_misalign_sd_arcsec: 30.0
-  accel_misalign_sd_arcsec: 30.0
+prior:                               # used where the calibration file carries no sigma: the BINS-500 class
+                                     # figures of the filter section (docs/sensor-defaults.md)
+  gyro_bias_sd_dph: 0.2              # residual bias after the prefilter, first keyframe: [P] 0.1-0.3 deg/h
+  accel_bias_sd_mg: 0.1              # [P] about 1e-4 g
+  gyro_scale_sd_ppm: 200.0           # assumed (see filter.prior)
+  accel_scale_sd_ppm: 100.0          # HG9900 100 ppm
+  gyro_misalign_sd_arcsec: 35.0      # assumed
+  accel_misalign_sd_arcsec: 35.0     # assumed
   initial_att_sd_deg: 10.0           # weak prior on the first pose (gauge only)
   initial_pos_sd_m: 100.0
   initial_vel_sd_mps: 10.0
@@ -65,7 +66,8 @@ calibration_output:                  # bins500 calibrate (bins500_graph/calibrat
   max_pair_correlation: 0.99         # |correlation| above this between two observable ones: neither refined
   max_prior_sigma: 3.0               # correction more sigma than the factory prior admits: inconsistent, not refined
   correlations_listed: 3             # strongest correlation partners named per parameter
-  gyro_bias_instability_dph: 0.01    # in-run bias instability (Gauss-Markov sigma): its drive mean is
+  gyro_bias_instability_dph: 0.01    # in-run bias instability (Gauss-Markov sigma; the class figure of
+                                     # filter.drift_model, docs/sensor-defaults.md): its drive mean is
   gyro_bias_instability_tau_s: 1800.0  # added to the refined bias sigma (the constant part is what
   accel_bias_instability_mg: 0.005   # the file keeps; the drive's mean of the wander is not separable)
   accel_bias_instability_tau_s: 900.0
