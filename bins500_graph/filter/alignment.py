@@ -73,6 +73,7 @@ class CoarseAlignment:
     t_end_s: float
     omega_b: np.ndarray  # mean angular rate [rad/s] (3,)
     f_b: np.ndarray  # mean specific force [m/s^2] (3,)
+    sd_noise_n: np.ndarray | None = None  # phi sigma (N, E, D) [rad] of the noise alone (no sensor errors)
 
     @property
     def R_nb(self) -> np.ndarray:
@@ -139,8 +140,42 @@ def coarse_alignment(dtheta: np.ndarray, dv: np.ndarray, dt: np.ndarray, lat: fl
     omega_h = OMEGA_IE * np.cos(lat)
     sd_heading = float(np.sqrt((gyro_bias_sd / omega_h) ** 2 + (gyro_arw / np.sqrt(T) / omega_h) ** 2
                                + (np.tan(lat) * sd_level) ** 2))
+    noise_level = float(accel_vrw / np.sqrt(T) / g_down)
+    noise_heading = float(np.hypot(gyro_arw / np.sqrt(T) / omega_h, np.tan(lat) * noise_level))
     return CoarseAlignment(roll, pitch, heading, sd_level, sd_level, sd_heading, float(t_start_s),
-                           float(t_start_s + T if t_end_s is None else t_end_s), omega_b, f_b)
+                           float(t_start_s + T if t_end_s is None else t_end_s), omega_b, f_b,
+                           np.array([noise_level, noise_level, noise_heading]))
+
+
+def coarse_attitude_sensitivity(ca: CoarseAlignment, lat: float, h: float, J_omega_b: np.ndarray,
+                                J_f_b: np.ndarray) -> np.ndarray:
+    """How the residual sensor errors move the coarse attitude: ``phi = A x + noise`` (3, n).
+
+    Levelling makes the levelled specific force vertical, gyrocompassing the levelled angular rate
+    point north (the phi convention ``R_nb,c = (I - [phi x]) R_nb``; sensor errors ``x`` as the filter
+    states, the compensated rate erring by ``J_omega_b x`` and the specific force by ``J_f_b x``)::
+
+        phi_N = df_E / g,   phi_E = -df_N / g,   phi_D = (domega_E - Omega sin L phi_N) / (Omega cos L)
+
+    with ``df_n = R_nb J_f_b x`` and ``domega_n = R_nb J_omega_b x``.  The coarse attitude error *is*
+    this combination of the sensor errors (plus the noise of the mean): an initial covariance that
+    treats the two as independent counts the sensors' uncertainty twice and, after the zero-velocity
+    updates have fixed the observable combination, leaves the tilt far more certain than it is.
+
+    Parameters
+    ----------
+    ca : CoarseAlignment;  lat, h : alignment point [rad], [m]
+    J_omega_b, J_f_b : (3, n) ndarray  derivatives of the compensated rate [rad/s] and specific force
+        [m/s^2] by the error state (zero outside the sensor blocks)
+    """
+    _, g_down = gravity_normal(lat, h)
+    R = ca.R_nb
+    df_n, dw_n = R @ J_f_b, R @ J_omega_b
+    A = np.zeros_like(df_n)
+    A[0] = df_n[1] / g_down
+    A[1] = -df_n[0] / g_down
+    A[2] = (dw_n[1] - OMEGA_IE * np.sin(lat) * A[0]) / (OMEGA_IE * np.cos(lat))
+    return A
 
 
 def coarse_att_sd_n(ca: CoarseAlignment) -> np.ndarray:

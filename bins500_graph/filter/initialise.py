@@ -66,6 +66,34 @@ def initial_P(nav_sd: np.ndarray, sensor_sd: np.ndarray) -> np.ndarray:
     return np.diag(sd ** 2)
 
 
+def sensor_jacobians(lay, omega_b: np.ndarray, f_b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Derivatives (3, n) of the compensated rate and specific force by the error state of layout
+    ``lay`` at the mean rate ``omega_b`` and specific force ``f_b`` (the model of
+    :mod:`bins500_graph.filter.sensors`: bias, ``diag(u) s``, ``e_i u_j m_ij``)."""
+    J_w, J_f = np.zeros((3, lay.size)), np.zeros((3, lay.size))
+    for J, u, b, s, m, pairs in ((J_w, omega_b, "bg", "sg", "mg", lay.mg_pairs),
+                                 (J_f, f_b, "ba", "sa", "ma", lay.ma_pairs)):
+        J[:, lay[b]] = np.eye(3)
+        if lay.has(s):
+            J[:, lay[s]] = np.diag(u)
+        if lay.has(m):
+            for k, (i, j) in enumerate(pairs):
+                J[i, lay.start(m) + k] = u[j]
+    return J_w, J_f
+
+
+def coarse_covariance(lay, ca, point: np.ndarray, nav_sd: np.ndarray, sensor_sd: np.ndarray) -> np.ndarray:
+    """Initial covariance after a coarse alignment: the attitude error is ``A x + w``
+    (:func:`~bins500_graph.filter.alignment.coarse_attitude_sensitivity`), correlated with the sensor
+    errors ``x`` as the alignment makes it; ``w`` has the sigmas ``nav_sd[6:9]``, the rest of
+    ``nav_sd`` and ``sensor_sd`` are independent sigmas."""
+    J_w, J_f = sensor_jacobians(lay, ca.omega_b, ca.f_b)
+    M = np.eye(lay.size)
+    M[lay["att"], NAV_ERROR_SIZE:] = al.coarse_attitude_sensitivity(ca, point[0], point[2], J_w, J_f)[:, NAV_ERROR_SIZE:]
+    P = M @ initial_P(nav_sd, sensor_sd) @ M.T
+    return 0.5 * (P + P.T)
+
+
 def initialise(model: ErrorModel, ctx: RunContext, init: str | None,
                aligner_for: Callable[[ErrorModel], ErrorModel]) -> tuple[float, float]:
     """Start ``model``: from truth (``init="truth"``), by static alignment (a fine standstill of at least
@@ -158,14 +186,22 @@ def static_alignment(model: ErrorModel, ctx: RunContext, coarse_s: float, fine_s
     a, robust = st.alignment, st.robust
     point, ca, i_c = coarse_static(model, ctx, coarse_s, fine_s)
     nav = np.concatenate([point, [0.0, 0.0, 0.0], rpy_to_quat(ca.roll, ca.pitch, ca.heading)])
-    # level errors in phi (north/east) ~ the tilt sigmas; heading error phi_d ~ sd_heading
-    att_sd = np.maximum(np.array([ca.sd_roll, ca.sd_pitch, ca.sd_heading]) * 1.5, a.coarse_att_sd_floor_rad)
+    # the attitude error is the sensor errors' image through levelling and gyrocompassing (correlated with
+    # them, coarse_covariance) plus the noise of the means, inflated and floored as the independent part
+    att_sd = np.maximum(ca.sd_noise_n * 1.5, a.coarse_att_sd_floor_rad)
     if model.bound_initial_attitude_sd:
         # the divergence guard's attitude bound: near the pole (gyrocompassing on Omega cos(lat)) the
         # initial heading sigma would otherwise start at radians
         att_sd = np.minimum(att_sd, robust.att_sd_max_rad)
     nav_sd = np.concatenate([np.full(3, a.alignment_point_sd_m), np.full(3, 0.01), att_sd])
-    model.set_from_ned(nav, initial_P(nav_sd, ctx.sensor_sd))
+    P0 = coarse_covariance(model.ned_layout, ca, point, nav_sd, ctx.sensor_sd)
+    if model.bound_initial_attitude_sd:
+        att = model.ned_layout["att"]
+        scale = np.minimum(1.0, robust.att_sd_max_rad / np.sqrt(np.diag(P0)[att]))
+        D = np.ones(len(P0))
+        D[att] = scale
+        P0 = P0 * np.outer(D, D)
+    model.set_from_ned(nav, P0)
     model.skip_to(i_c)
     ctx.modes.append((float(t[i_c - 1]), "fine"))
     upd = RobustUpdater(robust.gate_inflate_prob, robust.gate_reject_prob,
