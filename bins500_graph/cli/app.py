@@ -261,10 +261,11 @@ def forward(
     reference_time_offset: float = typer.Option(0.0, "--reference-time-offset", help=REFERENCE_HELP["time_offset"]),
     reference_topic: Optional[str] = typer.Option(None, "--reference-topic", help=REFERENCE_HELP["topic"]),
     reference_origin: Optional[str] = typer.Option(None, "--reference-origin", help=REFERENCE_HELP["origin"]),
+    tune: Optional[str] = typer.Option(None, "--tune", help="auto: identify the noise from the drive's standstills before the run (default: the config's filter.tune, none)."),
 ):
     """Replay the forward navigation (prefilter, strapdown, alignment, Kalman filter)."""
     _run("forward", recording=recording, config=config, calib=calib, model=model, no_gnss=no_gnss,
-         init=init, method=method, imu_rate=imu_rate, out=out, json_out=json_out,
+         init=init, method=method, imu_rate=imu_rate, out=out, json_out=json_out, tune=tune,
          reference=_reference_options(reference, reference_format, reference_lever, reference_time_offset,
                                            reference_topic, reference_origin))
 
@@ -278,10 +279,11 @@ def calibrate(
     force: bool = typer.Option(False, help="Overwrite an existing calibration file."),
     out: Path = typer.Option(..., "--out", help="Run folder."),
     json_out: bool = typer.Option(False, "--json", help="Print summary.json."),
+    tune: Optional[str] = typer.Option(None, "--tune", help="auto: identify the noise from the drive's standstills before the run (default: the config's filter.tune, none)."),
 ):
     """Smooth the drive and write the refined, observability-gated calibration file."""
     _run("calibrate", recording=recording, calib=calib, output=output, config=config, force=force,
-         out=out, json_out=json_out)
+         out=out, json_out=json_out, tune=tune)
 
 
 @app.command()
@@ -302,10 +304,11 @@ def evaluate(
     reference_time_offset: float = typer.Option(0.0, "--reference-time-offset", help=REFERENCE_HELP["time_offset"]),
     reference_topic: Optional[str] = typer.Option(None, "--reference-topic", help=REFERENCE_HELP["topic"]),
     reference_origin: Optional[str] = typer.Option(None, "--reference-origin", help=REFERENCE_HELP["origin"]),
+    tune: Optional[str] = typer.Option(None, "--tune", help="auto: identify the noise from the drive's standstills before the run (default: the config's filter.tune, none)."),
 ):
     """Run the outage protocol for the forward (and smoothed) solutions."""
     _run("evaluate", recording=recording, calib=calib, config=config, model=model, outage=outage,
-         period=period, out=out, json_out=json_out, smoother=smoother,
+         period=period, out=out, json_out=json_out, smoother=smoother, tune=tune,
          reference=_reference_options(reference, reference_format, reference_lever, reference_time_offset,
                                            reference_topic, reference_origin))
 

@@ -102,7 +102,8 @@ def _edf(alpha: int, m: int, n_phase: int) -> float:
     try:
         return float(max(allantools.edf_greenhall(alpha=int(alpha), d=2, m=int(m), N=int(n_phase),
                                                   overlapping=True, modified=False), 1.0))
-    except (ValueError, ZeroDivisionError, OverflowError):
+    except (ValueError, ZeroDivisionError, OverflowError, NotImplementedError):
+        # NotImplementedError: allantools has no formula for alpha = 2 when N / m <= 2 d + ... (short segments)
         return float(max((n_phase - 2 * m) / (2.0 * m), 1.0))
 
 

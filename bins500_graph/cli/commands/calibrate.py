@@ -26,6 +26,7 @@ from bins500_graph.base.files import file_sha256
 from bins500_graph.io import run_folder
 from bins500_graph.calibration.file import calibration_from_dict, flat_parameters, load_calibration, new_provenance, save_calibration
 from bins500_graph.calibration.pipeline import calibrate
+from bins500_graph.cli.commands.tuning import apply_tune, check_tune
 from bins500_graph.config import config_hash, load_config
 from bins500_graph.evaluation.metrics import forward_metrics, smoothed_metrics
 from bins500_graph.io.mcap import read_recording
@@ -47,21 +48,25 @@ def _calibration_block(run, truth_flat: dict | None) -> dict:
 
 
 def run(recording: Path, calib: Path, output: Path, config: Path | None, force: bool, out: Path,
-        json_out: bool) -> None:
-    """Calibrate on ``recording`` starting from ``calib``; write ``output`` and ``out/summary.json``."""
+        json_out: bool, tune: str | None = None) -> None:
+    """Calibrate on ``recording`` starting from ``calib``; write ``output`` and ``out/summary.json``;
+    ``tune`` ``auto``: the noise identified from the drive's standstills first (:mod:`.tuning`)."""
 
     output, out = Path(output), Path(out)
     if output.exists() and not force:
         raise Bins500Error("exists; refusing to overwrite (use --force)", output, exit_code=3)
     if output.resolve() == Path(calib).resolve():
         raise Bins500Error("the refined calibration would replace its parent; choose another -o", output)
+    check_tune(tune)
     timer = run_folder.StageTimer()
     with timer("read"):
         rec = read_recording(recording)
-        cfg = load_config(config)
+        cfg = load_config(config, {"filter": {"tune": tune}})
         factory = load_calibration(calib)
         rec_block = run_folder.recording_block(recording, rec)
         parent_sha = file_sha256(calib)
+    with timer("tune"):
+        cfg, tune_block = apply_tune(rec, cfg, factory)
     provenance = new_provenance(
         "refined", source_recording_sha256=rec_block["sha256"], parent_calibration_sha256=parent_sha,
         config_sha256=config_hash(cfg), source_recording=str(recording), parent_calibration=str(calib),
@@ -108,7 +113,7 @@ def run(recording: Path, calib: Path, output: Path, config: Path | None, force: 
         observability_rule=run_.info["gate"],
         solver={k: solver.get(k) for k in ("iterations", "initial_error", "final_error", "converged", "reason", "ok")},
         smoother_info={k: run_.smoothed.info.get(k) for k in ("n_keyframes", "n_factors", "chi2", "timing")},
-        clock=run_.forward.info.get("clock"))
+        clock=run_.forward.info.get("clock"), tune=tune_block)
     path = run_folder.write_summary(out, summary)
     if json_out:
         print(path.read_text())

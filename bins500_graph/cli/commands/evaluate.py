@@ -24,6 +24,7 @@ from bins500_graph.io import run_folder
 from bins500_graph.base.errors import Bins500Error
 from bins500_graph.calibration.file import load_calibration
 from bins500_graph.cli.reference_options import reference_summary
+from bins500_graph.cli.commands.tuning import apply_tune, check_tune
 from bins500_graph.config import load_config
 from bins500_graph.evaluation.protocol import evaluate
 from bins500_graph.io.mcap import read_recording
@@ -35,7 +36,7 @@ MODELS = ("phi", "bins500-17")
 
 def run(recording: Path, calib: Path | None, config: Path | None, model: str, outage: float | None,
         period: float | None, out: Path, json_out: bool = False, smoother: bool = False,
-        quiet: bool = False, reference=None) -> dict:
+        quiet: bool = False, reference=None, tune: str | None = None) -> dict:
     """Run the protocol and write the run folder; returns the summary dict.
 
     Parameters
@@ -61,15 +62,18 @@ def run(recording: Path, calib: Path | None, config: Path | None, model: str, ou
         raise Bins500Error(f"unknown --model {model!r} (available: {', '.join(MODELS)})")
     if period is not None and outage is None:
         raise Bins500Error("--period needs --outage")
+    check_tune(tune)
     out = Path(out)
     timer = run_folder.StageTimer()
     with timer("read"):
         rec = read_recording(recording)
         if reference is not None:
             rec = reference.attach(rec)
-        cfg = load_config(config, {"filter": {"model": model}})  # None: the file (or default) decides
+        cfg = load_config(config, {"filter": {"model": model, "tune": tune}})  # None: the file (or default) decides
         cal = load_calibration(calib) if calib is not None else None
         rec_block = run_folder.recording_block(recording, rec)
+    with timer("tune"):  # tune "auto": the noise identified from the drive's standstills (.tuning)
+        cfg, tune_block = apply_tune(rec, cfg, cal)
     result = evaluate(rec, cfg, cal, outage_s=outage, period_s=period, smoothed=smoother)
     # the forward stage ran the protocol (1 + 3 per outage length runs) on one shared prefilter pass
     for stage in ("prefilter", "forward", "smoother"):
@@ -96,7 +100,7 @@ def run(recording: Path, calib: Path | None, config: Path | None, model: str, ou
                                      smoothed=smoothed_result.info.get("flags") if smoothed_result is not None
                                      else None),
         config=cfg, calibration_file=str(calib) if calib is not None else "factory snapshot",
-        model=cfg["filter"]["model"], state_set=forward_result.info.get("state_set"), **reference_summary(rec),
+        model=cfg["filter"]["model"], state_set=forward_result.info.get("state_set"), tune=tune_block, **reference_summary(rec),
         **extra)
     path = run_folder.write_summary(out, summary)
     if json_out:

@@ -17,6 +17,7 @@ from bins500_graph.base.errors import Bins500Error
 from bins500_graph.io import run_folder
 from bins500_graph.calibration.file import calibration_from_dict, load_calibration
 from bins500_graph.cli.reference_options import reference_summary
+from bins500_graph.cli.commands.tuning import apply_tune, check_tune
 from bins500_graph.config import load_config
 from bins500_graph.evaluation.metrics import navigation_errors
 from bins500_graph.evaluation.outage import rms
@@ -47,8 +48,11 @@ def load_inputs(recording: Path, config: Path | None, calib: Path | None, overri
 
 def run(recording: Path, config: Path | None, calib: Path | None, model: str, no_gnss: bool,
         init: str | None, method: str | None, imu_rate: float | None, out: Path, json_out: bool,
-        reference=None) -> None:
+        reference=None, tune: str | None = None) -> None:
     """Run the forward replay and write ``out/summary.json`` (+ trajectory parquet).
+
+    ``tune``: ``auto`` identifies the noise from the drive's standstills first (:mod:`.tuning`); None:
+    the configuration's ``filter.tune``.
 
     ``reference``: ``--reference FILE`` and its options
     (:class:`bins500_graph.cli.reference_options.ReferenceOptions`); the errors are computed against it
@@ -59,15 +63,19 @@ def run(recording: Path, config: Path | None, calib: Path | None, model: str, no
         raise Bins500Error(f"unknown --model {model!r} (phi or bins500-17)")
     if init not in (None, "truth"):
         raise Bins500Error(f"unknown --init {init!r} (only 'truth')")
+    check_tune(tune)
     out = Path(out)
     timer = run_folder.StageTimer()
-    overrides = {"strapdown": {"method": method, "imu_rate_hz": imu_rate}, "filter": {"model": model}}
+    overrides = {"strapdown": {"method": method, "imu_rate_hz": imu_rate}, "filter": {"model": model, "tune": tune}}
     with timer("read"):
         rec, cfg, cal = load_inputs(recording, config, calib, overrides)
         if reference is not None:
             rec = reference.attach(rec)
         rec_block = run_folder.recording_block(recording, rec)
-    common = {"config": cfg, "calibration_file": str(calib) if calib else "factory snapshot", **reference_summary(rec)}
+    with timer("tune"):
+        cfg, tune_block = apply_tune(rec, cfg, cal)
+    common = {"config": cfg, "calibration_file": str(calib) if calib else "factory snapshot", "tune": tune_block,
+              **reference_summary(rec)}
     if no_gnss and init == "truth":
         from bins500_graph.evaluation.replay import free_inertial
 

@@ -1,0 +1,120 @@
+"""``--tune auto`` (bins500_graph.identify.tune): the noise identified from the drive's standstills, without
+the truth attitude, against the simulated unit's realised values (which the datasheet defaults are not)."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from bins500_graph.base.earth import OMEGA_IE, gravity_normal
+from bins500_graph.base.units import DPH_TO_RPS, MG_TO_MPS2
+from bins500_graph.config import load_config
+from bins500_graph.identify.tune import TuneSettings, auto_tune, bias_bounds
+from bins500_graph.prefilter.stage import clean_imu
+
+LAT, H = math.radians(55.98), 200.0
+
+
+def _mean(omega_b, f_b, T=20.0):
+    return {"start_s": 0.0, "end_s": T, "T_s": T, "omega_b": np.asarray(omega_b, float), "f_b": np.asarray(f_b, float)}
+
+
+def test_bias_bounds_hold_for_any_attitude():
+    """|b| >= |mean rate| - Omega and |b| >= ||mean f| - g| for random attitudes and biases (analytic)."""
+    rng = np.random.default_rng(3)
+    _, g = gravity_normal(LAT, H)
+    from bins500_graph.base.earth import earth_rate_n
+    from bins500_graph.base.transform import rpy_to_R
+
+    w_n = np.array(earth_rate_n(LAT))
+    for _ in range(200):
+        R_nb = rpy_to_R(*rng.uniform(-np.pi, np.pi, 3))
+        b_g = rng.normal(0.0, 500.0, 3) * DPH_TO_RPS
+        b_a = rng.normal(0.0, 10.0, 3) * MG_TO_MPS2
+        m = _mean(R_nb.T @ w_n + b_g, R_nb.T @ np.array([0.0, 0.0, -g]) + b_a)
+        bb = bias_bounds([m], 0.0, 0.0, LAT, H, TuneSettings(gravity_margin_mg=0.0))
+        assert bb["gyro_lo"] <= np.linalg.norm(b_g) + 1e-12 <= bb["gyro_hi"] + 1e-12
+        assert bb["accel_lo"] <= np.linalg.norm(b_a) + 1e-12
+
+
+def test_bias_bounds_prove_nothing_for_a_datasheet_fog():
+    """A FOG with 0.2 deg/h bias and 0.1 mg accelerometer bias: nothing beyond the noise of a 20 s mean."""
+    _, g = gravity_normal(LAT, H)
+    m = _mean([OMEGA_IE * math.cos(LAT) + 0.2 * DPH_TO_RPS, 0.0, -OMEGA_IE * math.sin(LAT)],
+              [0.0, 0.1 * MG_TO_MPS2, -g])
+    bb = bias_bounds([m], 0.005 * math.radians(1) / 60, 0.01 / 60, LAT, H)
+    assert bb["gyro_lo"] == 0.0 and bb["accel_lo"] == 0.0
+
+
+@pytest.fixture(scope="module")
+def mems_drive(drive_factory):
+    """A MEMS unit (STIM300-like preset) on a short drive with a 60 s standstill: far from the BINS-500 defaults."""
+    return drive_factory("figure8", duration_s=180.0, align_s=60.0, imu_rate_hz=100.0, seed=7, sensor="mems")
+
+
+def test_auto_tune_identifies_the_units_noise_without_truth(mems_drive):
+    rec = mems_drive
+    cfg = load_config(None, {"filter.tune": "auto"})
+    tuned, block = auto_tune(rec, clean_imu(rec, None, cfg), cfg)
+    assert block["status"] == "tuned" and block["standstill_s"] > 50.0
+    nz = rec.meta.true_sensor_errors["noise"]
+    arw = tuned["filter"]["noise"]["gyro_arw_deg_rth"]
+    vrw = tuned["filter"]["noise"]["accel_vrw_mps_rth"]
+    # the unit's realised RMS over its axes (not the 0.15 / 0.06 datasheet figures the preset was drawn around);
+    # 55 s at 100 Hz bound the white density to a few per cent per axis
+    assert arw == pytest.approx(nz["gyro_arw_deg_rth"], rel=0.08)
+    assert vrw == pytest.approx(nz["accel_vrw_mps_rth"], rel=0.08)
+    assert block["identified"]["filter.noise.gyro_arw_deg_rth"]["configured"] == 0.005
+    # the 60 s standstill cannot bound a MEMS drift model: the configured one is kept and the reason given
+    assert any("drift model not identified" in r for r in block["reasons"]) or "filter.drift_model" in json.dumps(block)
+    assert tuned["filter"]["tune"] == "auto"
+
+
+def test_auto_tune_raises_the_bias_prior_a_standstill_contradicts(mems_drive):
+    """A gyro bias of 0.2 deg/s (a car MEMS unit) injected into the standstill: the 0.2 deg/h prior is
+    contradicted and widened to cover it, the accelerometer prior (no contradiction) stays."""
+    rec = mems_drive
+    imu = rec.imu.copy()
+    bias = np.array([0.15, -0.1, 0.05]) * math.radians(1.0)  # rad/s
+    for k, a in enumerate("xyz"):
+        imu[f"dtheta_{a}"] += bias[k] * imu["dt"]
+    rec2 = rec.replace(imu=imu)
+    cfg = load_config(None)
+    tuned, block = auto_tune(rec2, clean_imu(rec2, None, cfg), cfg)
+    sd = tuned["filter"]["prior"]["gyro_bias_sd_dph"] * DPH_TO_RPS
+    assert sd >= np.linalg.norm(bias) and sd <= np.linalg.norm(bias) + 3 * OMEGA_IE
+    assert tuned["smoother"]["prior"]["gyro_bias_sd_dph"] == tuned["filter"]["prior"]["gyro_bias_sd_dph"]
+    assert any("gyro bias of at least" in r for r in block["reasons"])
+
+
+def test_auto_tune_without_standstill_keeps_the_configuration(mems_drive):
+    """The figure8 drive never stops after its initial standstill: cut that off and nothing is identified."""
+    from dataclasses import replace as dc_replace
+
+    rec = mems_drive
+    moving = rec.replace(imu=rec.imu[rec.imu.index > 65.0], meta=dc_replace(rec.meta, alignment={}))
+    cfg = load_config(None)
+    tuned, block = auto_tune(moving, clean_imu(moving, None, cfg), cfg)
+    assert block["status"] == "unchanged" and block["identified"] == {}
+    assert tuned["filter"]["noise"] == cfg["filter"]["noise"]
+
+
+def test_cli_forward_tune_auto_records_what_it_identified(tmp_path, mems_drive, valid_summary):
+    from typer.testing import CliRunner
+
+    from bins500_graph.cli.app import app
+    from bins500_graph.io.mcap import write_recording
+
+    path = write_recording(tmp_path / "mems.mcap", mems_drive)
+    res = CliRunner().invoke(app, ["forward", str(path), "--tune", "maybe", "--out", str(tmp_path / "bad")])
+    assert res.exit_code == 2 and "unknown --tune 'maybe'" in res.output
+    res = CliRunner().invoke(app, ["forward", str(path), "--tune", "auto", "--out", str(tmp_path / "run")])
+    assert res.exit_code == 0, res.output
+    s = valid_summary(tmp_path / "run")
+    assert s["tune"]["status"] == "tuned"
+    assert s["config"]["filter"]["noise"]["gyro_arw_deg_rth"] == s["tune"]["identified"][
+        "filter.noise.gyro_arw_deg_rth"]["identified"]
+    assert np.isfinite(s["forward"]["pos_rms_h_m"])
