@@ -19,6 +19,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from bins500_graph.config import load_config
 from bins500_graph.base.errors import Bins500Error
 
 OUTAGE = {"length_s": 30, "period_s": 90}
@@ -146,7 +147,7 @@ def test_local_sweep_tables_failed_variant_and_files(local_run, matrix):
         traj = pd.read_parquet(out / "variants" / key / "forward_trajectory.parquet")
         assert {"lat", "lon", "vel_n", "vel_e"} <= set(traj.columns)
         row = json.loads((out / "variants" / f"{key}.json").read_text())
-        assert row["status"] == "ok" and row["config"]["filter"]["state_set"] == "scale_misalign27"
+        assert row["status"] == "ok" and row["config"]["filter"]["state_set"] == load_config(None)["filter"]["state_set"]
     page = (out / "report.html").read_text()
     assert 'id="fig-mistuning"' in page and "data:image/png;base64," in page
     assert "Best variant per metric" in page and "http://" not in page and "https://" not in page

@@ -2,8 +2,11 @@
 # Defaults; the keys define the schema.  Units are in the keys; converted to SI once on load.
 model: phi                           # phi (NED phi-angle error model) or bins500-17 (the paper's 17-state
                                      # wander-azimuth model, bins500_graph/filter/wander17/)
-state_set: scale_misalign27          # nav15, scale21, scale_misalign27, misalign27, scale_zmisalign29, full33
-                                     # (bins500_graph/filter/state.py)
+state_set: full33                    # nav15, scale21, scale_misalign27, misalign27, scale_zmisalign29, full33
+                                     # (bins500_graph/filter/state.py).  full33: the accelerometer
+                                     # misalignments (35 arcsec = 170 urad) are as large as the tilt the filter
+                                     # resolves; left out (scale_misalign27) they made it overconfident in tilt
+                                     # (Monte-Carlo NEES/dof 3.4 on the demo drive, bench/bench_nees.py)
 output_rate_hz: 10.0                 # trajectory output rate [Hz] (also written at GNSS epochs)
 covariance_rate_hz: 10.0             # covariance propagation rate [Hz] (plus each measurement epoch)
 alignment:
