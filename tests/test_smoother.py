@@ -281,17 +281,31 @@ def test_straight_drive_horizontal_gyro_bias(noisy_straight):
 
 
 def test_straight_drive_consistency(noisy_straight):
+    """z-scores of the attitude and of the six biases against the truth, both RMS and spread two-sided.
+
+    Over one drive each component's error is nearly constant (std of z over time 0.02-0.7, measured), so
+    the nine components are about nine draws, not thousands: for a consistent smoother the pooled RMS(z)
+    is about sqrt(chi2(9) / 9) (95 %: 0.52 .. 1.45) and the median |z| about 0.674 (N(0, 1)); the bands
+    below are those widened a little (measured with seed 3: RMS 1.10, median 0.86).  Sigmas 3x too small
+    or 3x too large fail both."""
     rec, fac, res = noisy_straight
     t = res.trajectory.index.to_numpy()
     tr = _truth_at(rec, t)
+    zs = []
     for c in ("roll", "pitch", "heading"):
         z = wrap_angle(res.trajectory[c].to_numpy() - tr[c].to_numpy()) / res.trajectory[f"sd_{c}"].to_numpy()
-        assert np.sqrt(np.mean(z ** 2)) < 3.0, c
+        zs.append(z[t > 600.0])
+    tb = res.bias.index.to_numpy()
+    truth = _true_residual_bias(rec, fac, tb)
+    for triad in ("gyro", "accel"):
+        est = res.bias[[f"{triad}_bias_{a}" for a in "xyz"]].to_numpy()
+        sd = res.bias[[f"sd_{triad}_bias_{a}" for a in "xyz"]].to_numpy()
+        zs.extend(((est - truth[triad]) / sd)[tb > 600.0].T)
+    pooled = np.concatenate(zs)
+    rms_z, med_z = float(np.sqrt(np.mean(pooled ** 2))), float(np.median(np.abs(pooled)))
+    assert 0.5 < rms_z < 1.6, (rms_z, [float(np.sqrt(np.mean(z ** 2))) for z in zs])
+    assert 0.674 / 2.2 < med_z < 0.674 * 2.0, med_z
     # GNSS whitened residuals close to unit variance away from outliers
     r = res.residuals["gnss_velocity"]
-    assert 0.5 < np.median(r ** 2) / 0.455 < 2.0  # median of chi-square(1) = 0.455
-    acc_truth = _true_residual_bias(rec, fac, res.bias.index.to_numpy())["accel"]
-    acc = res.bias[["accel_bias_x", "accel_bias_y", "accel_bias_z"]].to_numpy()
-    acc_sd = res.bias[["sd_accel_bias_x", "sd_accel_bias_y", "sd_accel_bias_z"]].to_numpy()
-    assert np.median(np.abs(acc - acc_truth) / acc_sd) < 3.0
+    assert 0.5 < np.median(r ** 2) / 0.455 < 2.0  # median of chi-square(1) = 0.455 (measured 1.04)
     assert res.info["timing"]["solve_s"] > 0
