@@ -118,3 +118,35 @@ def test_cli_forward_tune_auto_records_what_it_identified(tmp_path, mems_drive, 
     assert s["config"]["filter"]["noise"]["gyro_arw_deg_rth"] == s["tune"]["identified"][
         "filter.noise.gyro_arw_deg_rth"]["identified"]
     assert np.isfinite(s["forward"]["pos_rms_h_m"])
+    # the motion step: the MEMS unit's scale and misalignment errors (500 ppm, 1 mrad) exceed the BINS-500
+    # priors the tune keeps (not observable at rest), so the GNSS innovations at the standstill noise are
+    # inconsistent and the scale absorbs them (measured 3.9 with this seed)
+    motion = s["tune"]["motion"]
+    assert motion["passes"][0]["scale"] == 1.0 and motion["passes"][0]["median_nis_ratio"] > 1.0
+    assert 1.0 < motion["scale"] <= 10.0
+
+
+def test_motion_noise_scale_interpolates_the_consistent_scale(monkeypatch):
+    """The median NIS ratio of a pass falls as the noise grows: the scale where it crosses 1, by log-log
+    interpolation between the bracketing grid points; never below 1, at most the grid's end."""
+    import pandas as pd
+    from scipy.stats import chi2 as _chi2
+
+    from bins500_graph.cli.commands import tuning
+
+    def fake(ratio_of_scale):
+        def run(rec, cfg, cal=None):
+            s = cfg["filter"]["noise"]["gyro_arw_deg_rth"] / 0.005
+            nis = ratio_of_scale(s) * _chi2.median(3)
+            return type("R", (), {"innovations": pd.DataFrame({"kind": ["gnss_pos"] * 5, "nis": [nis] * 5,
+                                                               "dof": [3] * 5})})()
+        return run
+
+    cfg = load_config(None)
+    monkeypatch.setattr(tuning, "run_forward", fake(lambda s: 20.0 / s ** 2))  # crosses 1 at sqrt(20)
+    s, passes = tuning.motion_noise_scale(None, cfg)
+    assert s == pytest.approx(math.sqrt(20.0), rel=1e-9) and [p["scale"] for p in passes] == [1.0, 3.0, 10.0]
+    monkeypatch.setattr(tuning, "run_forward", fake(lambda s: 0.8 / s))  # consistent at rest already
+    assert tuning.motion_noise_scale(None, cfg)[0] == 1.0
+    monkeypatch.setattr(tuning, "run_forward", fake(lambda s: 1e4 / s))  # beyond the grid: its end
+    assert tuning.motion_noise_scale(None, cfg)[0] == 10.0
