@@ -156,9 +156,10 @@ def _consumer_mems_preset(tmp_path):
     deg/s, ARW 0.23 deg/rth, accelerometer bias 5-15 mg and scale 0.3-1.3 %) with 1-2 cm RTK fixes."""
     d = yaml.safe_load(_preset_path("mems").read_text())
     d["name"] = "consumer-mems"
-    d["gyro"].update({"residual_bias_dph": [360.0, 700.0], "residual_scale_ppm": [3000.0, 13000.0],
+    # preset schema 2: one 1-sigma figure per key, each unit drawn around it (the centres of the ranges above)
+    d["gyro"].update({"residual_bias_dph": 540.0, "residual_scale_ppm": 8000.0,
                       "gm_sigma_dph": 20.0, "arw_deg_rth": 0.23})
-    d["accel"].update({"residual_bias_mg": [5.0, 15.0], "residual_scale_ppm": [3000.0, 13000.0],
+    d["accel"].update({"residual_bias_mg": 10.0, "residual_scale_ppm": 8000.0,
                        "vrw_mps_rth": 0.042})
     d["gnss"].update({"sd_horizontal_m": 0.01, "sd_vertical_m": 0.02, "fix": "rtk_fixed", "outlier_fraction": 0.0})
     path = tmp_path / "consumer-mems.yaml"
