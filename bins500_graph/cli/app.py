@@ -263,10 +263,11 @@ def forward(
     reference_time_offset: float = typer.Option(0.0, "--reference-time-offset", help=REFERENCE_HELP["time_offset"]),
     reference_topic: Optional[str] = typer.Option(None, "--reference-topic", help=REFERENCE_HELP["topic"]),
     reference_origin: Optional[str] = typer.Option(None, "--reference-origin", help=REFERENCE_HELP["origin"]),
+    tune: Optional[str] = typer.Option(None, "--tune", help="auto: identify the noise from the drive's standstills before the run (default: the config's filter.tune, none)."),
 ):
     """Replay the forward navigation (prefilter, strapdown, alignment, Kalman filter)."""
     _run("forward", recording=recording, config=config, calib=calib, model=model, no_gnss=no_gnss,
-         init=init, method=method, imu_rate=imu_rate, out=out, json_out=json_out,
+         init=init, method=method, imu_rate=imu_rate, out=out, json_out=json_out, tune=tune,
          reference=_reference_options(reference, reference_format, reference_lever, reference_time_offset,
                                            reference_topic, reference_origin))
 
@@ -283,14 +284,18 @@ def calibrate(
     json_out: bool = typer.Option(False, "--json", help="Print summary.json."),
     workers: int = typer.Option(1, "--workers", min=1, help="Processes for the drives of a joint calibration."),
     outer_iterations: int = typer.Option(1, "--outer-iterations", min=1, help="Joint calibration: passes over the drives (2: re-solve each drive primed at the joint estimate)."),
+    tune: Optional[str] = typer.Option(None, "--tune", help="auto: identify the noise from the drive's standstills before the run (default: the config's filter.tune, none)."),
     plan: Optional[Path] = typer.Option(None, "--plan", help="A bins500 plan run folder of this route: predicted sigmas beside the achieved ones (one recording)."),
 ):
     """Smooth the drive(s) and write the refined, observability-gated calibration file (joint over several drives)."""
     if plan is not None and len(recordings) > 1:
         raise typer.BadParameter("--plan compares one drive with its planned route; give one recording", param_hint="--plan")
+    if tune is not None and len(recordings) > 1:
+        raise typer.BadParameter("--tune identifies one drive's noise; give one recording or tune each drive's config",
+                                 param_hint="--tune")
     if len(recordings) == 1:
         _run("calibrate", recording=recordings[0], calib=calib, output=output, config=config, force=force,
-             out=out, json_out=json_out, plan=plan)
+             out=out, json_out=json_out, plan=plan, tune=tune)
     else:
         _run("calibrate_joint", recordings=recordings, calib=calib, output=output, config=config, force=force,
              out=out, json_out=json_out, workers=workers, outer_iterations=outer_iterations)
@@ -333,10 +338,11 @@ def evaluate(
     reference_time_offset: float = typer.Option(0.0, "--reference-time-offset", help=REFERENCE_HELP["time_offset"]),
     reference_topic: Optional[str] = typer.Option(None, "--reference-topic", help=REFERENCE_HELP["topic"]),
     reference_origin: Optional[str] = typer.Option(None, "--reference-origin", help=REFERENCE_HELP["origin"]),
+    tune: Optional[str] = typer.Option(None, "--tune", help="auto: identify the noise from the drive's standstills before the run (default: the config's filter.tune, none)."),
 ):
     """Run the outage protocol for the forward (and smoothed) solutions."""
     _run("evaluate", recording=recording, calib=calib, config=config, model=model, outage=outage,
-         period=period, out=out, json_out=json_out, smoother=smoother,
+         period=period, out=out, json_out=json_out, smoother=smoother, tune=tune,
          reference=_reference_options(reference, reference_format, reference_lever, reference_time_offset,
                                            reference_topic, reference_origin))
 
