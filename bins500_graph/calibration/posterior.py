@@ -13,6 +13,7 @@ from bins500_graph.base.units import MPS2_TO_MG, RPS_TO_DPH
 from bins500_graph.calibration.model import AXIS_NAMES, Calibration
 from bins500_graph.config.smoother import SmootherSettings
 from bins500_graph.prefilter.stage import CleanImu
+from bins500_graph.smoother.calibration_state import CalibrationState
 from bins500_graph.smoother.covariance import ChainArrowSystem
 from bins500_graph.smoother.graph import build_graph
 from bins500_graph.smoother.solver import KeyLayout, whitened_system
@@ -36,15 +37,17 @@ def bias_mean_sd(instability: float, tau_s: float, duration_s: float) -> float:
 
 
 def joint_posterior(rec: Recording, imu: CleanImu, smoothed, settings: SmootherSettings,
-                    calibration: Calibration, *, gnss_mask: np.ndarray | None = None):
+                    calibration: Calibration, *, gnss_mask: np.ndarray | None = None, rebuild: bool = False):
     """Joint posterior covariance of the residual biases and the calibration corrections.
 
-    The smoother reports the calibration covariance and each keyframe's bias sigmas, but not their
-    cross-covariance, which the gate needs (the accelerometer z scale trades off with the z bias).
-    The graph is rebuilt at the smoothed solution (same keyframes) and its chain-arrow marginals
-    (``docs/smoother.md`` section 6) give the bias block of the mid-drive keyframe and its
-    cross-covariance with the calibration variable.  ``settings``: the smoother settings of the
-    smoothed run.
+    The gate needs the cross-covariance of the biases and the calibration corrections (the
+    accelerometer z scale trades off with the z bias).  The smoother computes it with its marginals
+    (``SmoothedResult.bias_calibration_covariance``: the chain-arrow marginals of ``docs/smoother.md``
+    section 6 at its solution, the bias block of the mid-drive keyframe and its cross-covariance with
+    the calibration variable), which is what is used.  A result without it (one read back from a run
+    folder) or ``rebuild=True`` rebuilds the graph at the smoothed solution (same keyframes) and
+    computes the same marginals from it (the check of the first: ``tests/test_calibrate.py``).
+    ``settings``: the smoother settings of the smoothed run.
 
     Returns
     -------
@@ -52,6 +55,14 @@ def joint_posterior(rec: Recording, imu: CleanImu, smoothed, settings: SmootherS
     covariance : (n, n) ndarray  in the unit of each name
     """
 
+    joint = getattr(smoothed, "bias_calibration_covariance", None)
+    if joint is not None and not rebuild:
+        names = tuple(smoothed.calibration.index)
+        cs = CalibrationState.select(settings.calibration_states, settings.calibration_custom)
+        if tuple(cs.names) != names or np.shape(joint) != (6 + len(names),) * 2:
+            raise Bins500Error("joint posterior: the smoothed result's calibration states are not the settings'")
+        scale = np.concatenate([BIAS_TO_HUMAN, cs.to_human])
+        return BIAS_NAMES + names, np.asarray(joint, float) * scale[:, None] * scale[None, :]
     init = smoothed.trajectory[list(NAV_COLUMNS)].copy()
     for col in smoothed.bias.columns:
         if not col.startswith("sd_"):

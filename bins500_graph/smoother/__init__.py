@@ -8,7 +8,9 @@ Levenberg-Marquardt iteration is driven from Python (pitfall 2) and the marginal
 block-tridiagonal chain inverse of the information matrix (pitfall 3).  Derivations:
 ``docs/smoother.md``.
 
-Public API: :func:`smooth` and :class:`~bins500_graph.smoother.result.SmoothedResult`.
+Public API: :func:`smooth` and :class:`~bins500_graph.smoother.result.SmoothedResult`;
+:func:`smooth_with_resolver` also returns a :class:`~bins500_graph.smoother.resolve.MaskedResolver` that
+solves the same drive again with GNSS fixes removed (the outage protocol).
 
 References
 ----------
@@ -32,30 +34,35 @@ import pandas as pd
 from bins500_graph.calibration.model import Calibration
 from bins500_graph.config.smoother import SmootherSettings
 from bins500_graph.base.flags import flag_counts, merge_flags
-from bins500_graph.base.tables import EULER_SD_COLUMNS, NAV_COLUMNS, TRAJECTORY_SD_COLUMNS, Recording
+from bins500_graph.base.tables import EULER_SD_COLUMNS, TRAJECTORY_SD_COLUMNS, Recording
 from bins500_graph.prefilter.stage import CleanImu
 from bins500_graph.smoother.result import BIAS_COLUMNS, BIAS_SD_COLUMNS, SmoothedResult, attitude_sd
 from bins500_graph.base.flags import build_flags, flag_frame
-from bins500_graph.base.transform import R_en, R_to_rpy, ecef_to_lla
+from bins500_graph.smoother.batch import BatchedLinearizer
 from bins500_graph.smoother.covariance import ChainArrowSystem
-from bins500_graph.smoother.graph import bias_key, build_graph, pose_key, vel_key
-from bins500_graph.smoother.solver import KeyLayout, levenberg_marquardt, whitened_system
+from bins500_graph.smoother.graph import build_graph
+from bins500_graph.smoother.resolve import MaskedResolver, keyframe_states, solve_graph, solver_verdict
+from bins500_graph.smoother.solver import KeyLayout
 
-__all__ = ["smooth", "smoother_flags", "SmoothedResult"]
+__all__ = ["smooth", "smooth_with_resolver", "smoother_flags", "SmoothedResult", "MaskedResolver"]
 
 log = logging.getLogger(__name__)
 
 
-def _whitened_residuals(factors, types, values) -> dict[str, np.ndarray]:
+def _whitened_residuals(factors, types, values, linearizer: BatchedLinearizer) -> dict[str, np.ndarray]:
+    """Whitened residuals per factor type (Gaussian part of the noise model), in graph order within a
+    type: the batched families from the linearizer, the other factors one by one."""
     import gtsam
 
     out: dict[str, list[np.ndarray]] = {}
-    for f, kind in zip(factors, types):
+    for pos in linearizer.rest_positions:
+        f = factors[pos]
         e = np.asarray(f.unwhitenedError(values), float)
         nm = f.noiseModel()
         base = nm.noise() if isinstance(nm, gtsam.noiseModel.Robust) else nm
-        out.setdefault(kind, []).append(np.asarray(base.whiten(e), float))
-    return {k: np.array(v) for k, v in out.items() if k != "prior"} | (
+        out.setdefault(types[pos], []).append(np.asarray(base.whiten(e), float))
+    batched = {k: v for k, v in linearizer.whitened_residuals(values).items() if len(v)}
+    return batched | {k: np.array(v) for k, v in out.items() if k != "prior"} | (
         {"prior": np.concatenate(out["prior"])[:, None]} if "prior" in out else {})
 
 
@@ -179,23 +186,28 @@ def smooth(rec: Recording, imu: CleanImu, initial: pd.DataFrame, config: Mapping
     -------
     SmoothedResult
     """
+    return smooth_with_resolver(rec, imu, initial, config, calibration, gnss_mask=gnss_mask,
+                                extra_flags=extra_flags)[0]
+
+
+def smooth_with_resolver(rec: Recording, imu: CleanImu, initial: pd.DataFrame, config: Mapping[str, Any] | None,
+                         calibration: Calibration | None = None, *, gnss_mask: np.ndarray | None = None,
+                         extra_flags: pd.DataFrame | None = None) -> tuple[SmoothedResult, MaskedResolver]:
+    """:func:`smooth` (same parameters), and the :class:`MaskedResolver` of its solution."""
 
     timing: dict[str, float] = {}
     t0 = time.perf_counter()
     settings = SmootherSettings.from_config(config)
     calibration = imu.calibration if calibration is None else calibration
     sg = build_graph(rec, imu, initial, settings, calibration, gnss_mask=gnss_mask)
+    linearizer = BatchedLinearizer(sg.graph, sg.keepalive, sg.batch)
     timing["build_s"] = time.perf_counter() - t0
 
     t1 = time.perf_counter()
-    sol_cfg = settings.solver
-    sol = levenberg_marquardt(sg.graph, sg.values, chain=(sg.n_keyframes, sg.calib_state.size),
-                              max_iterations=sol_cfg.max_iterations, lambda_initial=sol_cfg.lambda_initial,
-                              lambda_factor=sol_cfg.lambda_factor, lambda_max=sol_cfg.lambda_max,
-                              relative_error_tol=sol_cfg.relative_error_tol,
-                              absolute_error_tol=sol_cfg.absolute_error_tol, step_tol=sol_cfg.step_tol)
+    sol = solve_graph(sg, settings, sg.values, linearizer)
     timing["solve_s"] = time.perf_counter() - t1
-    solver_ok = sol.iterations > 0 and sol.final_error < sol.initial_error
+    verdict = solver_verdict(sol)
+    solver_ok = verdict["ok"]
     if not solver_ok:
         log.warning("smoother: LM made %d accepted iterations (error %.6g -> %.6g)", sol.iterations,
                     sol.initial_error, sol.final_error)
@@ -203,17 +215,10 @@ def smooth(rec: Recording, imu: CleanImu, initial: pd.DataFrame, config: Mapping
 
     N = sg.n_keyframes
     cs = sg.calib_state
-    R_eb = np.array([values.atPose3(pose_key(k)).rotation().matrix() for k in range(N)])
-    p_e = np.array([values.atPose3(pose_key(k)).translation() for k in range(N)])
-    v_e = np.array([values.atVector(vel_key(k)) for k in range(N)])
-    bias = np.array([values.atConstantBias(bias_key(k)).vector() for k in range(N)])  # [acc; gyro]
-    calib = values.atVector(sg.calib_key) if sg.calib_key is not None else np.zeros(0)
-
-    lat, lon, h = ecef_to_lla(p_e)
-    R_ne = np.transpose(R_en(lat, lon), (0, 2, 1))
-    R_nb = np.einsum("kij,kjl->kil", R_ne, R_eb)
-    roll, pitch, heading = R_to_rpy(R_nb)
-    vel_n = np.einsum("kij,kj->ki", R_ne, v_e)
+    st = keyframe_states(linearizer, values)
+    bias, calib = st.bias, st.calib  # bias [acc; gyro]
+    R_nb, R_ne = st.R_nb, st.R_ne
+    roll, pitch, heading = st.roll, st.pitch, st.heading
 
     t2 = time.perf_counter()
     sd_traj = np.full((N, len(TRAJECTORY_SD_COLUMNS)), np.nan)  # pos n/e/d, vel n/e/d, att n/e/d
@@ -221,9 +226,10 @@ def smooth(rec: Recording, imu: CleanImu, initial: pd.DataFrame, config: Mapping
     sd_bias = np.full((N, 6), np.nan)
     cov_c = np.full((cs.size, cs.size), np.nan)
     regularised: dict[int, float] = {}
+    joint = None
     if settings.covariance:
         layout = KeyLayout.from_values(values)
-        A, _ = whitened_system(sg.graph, values, layout)
+        A, _ = linearizer.system(values, layout)
         marg = ChainArrowSystem(None, N, cs.size, jacobian=A).marginals(regularise=True)
         regularised = marg.regularised
         if regularised:
@@ -239,17 +245,23 @@ def smooth(rec: Recording, imu: CleanImu, initial: pd.DataFrame, config: Mapping
         sd_b = np.sqrt(np.diagonal(Kc[:, 9:15, 9:15], axis1=1, axis2=2))  # [acc; gyro]
         sd_bias = np.concatenate([sd_b[:, 3:6], sd_b[:, 0:3]], axis=1)
         cov_c = marg.calibration
+        # the mid-drive keyframe's biases with the calibration (gtsam [acc; gyro] -> gyro first)
+        k = N // 2
+        perm = np.array([12, 13, 14, 9, 10, 11])
+        joint = np.zeros((6 + cs.size, 6 + cs.size))
+        joint[:6, :6] = Kc[k][np.ix_(perm, perm)]
+        if cs.size:
+            cross = marg.keyframe_calibration[k][perm]
+            joint[:6, 6:], joint[6:, :6], joint[6:, 6:] = cross, cross.T, cov_c
     timing["covariance_s"] = time.perf_counter() - t2
 
     index = pd.Index(sg.t_kf, name="t_s")
     t0_ns = int(imu.imu.attrs.get("t0_ns", rec.meta.t0_ns))
-    traj = pd.DataFrame(dict(zip(NAV_COLUMNS, (lat, lon, h, vel_n[:, 0], vel_n[:, 1], vel_n[:, 2],
-                                               roll, pitch, heading))), index=index)
+    traj = st.nav_frame(sg.t_kf, t0_ns)
     for c, col in enumerate(TRAJECTORY_SD_COLUMNS):
         traj[col] = sd_traj[:, c]
     for c, col in enumerate(EULER_SD_COLUMNS):
         traj[col] = sd_euler[:, c]
-    traj.attrs["t0_ns"] = t0_ns
     bias_cols = np.concatenate([bias[:, 3:6], bias[:, 0:3]], axis=1)  # gyro first in the table
     bias_df = pd.DataFrame(dict(zip(BIAS_COLUMNS, bias_cols.T)), index=index.copy())
     for c, col in enumerate(BIAS_SD_COLUMNS):
@@ -261,7 +273,7 @@ def smooth(rec: Recording, imu: CleanImu, initial: pd.DataFrame, config: Mapping
                              "prior_sd": prior_sd * cs.to_human, "estimate_si": calib, "sd_si": sd_c},
                             index=pd.Index(list(cs.names), name="parameter"))
 
-    resid = _whitened_residuals(sg.keepalive, sg.factor_types, values)
+    resid = _whitened_residuals(sg.keepalive, sg.factor_types, values, linearizer)
     chi2 = {k: {"chi2": float(np.sum(v ** 2)), "n": int(v.size)} for k, v in resid.items()}
     flags = smoother_flags(resid, {k: np.asarray(v, float) for k, v in sg.gnss_times.items()}, sg.t_kf, imu, rec,
                            kernel=settings.gnss.robust_kernel, threshold=float(settings.gnss.robust_threshold))
@@ -272,15 +284,14 @@ def smooth(rec: Recording, imu: CleanImu, initial: pd.DataFrame, config: Mapping
         flags = merge_flags(pd.concat([flags, solver_flags], ignore_index=True))
     timing["total_s"] = time.perf_counter() - t0
     info = dict(sg.info)
-    info.update({"timing": timing, "solver": {"initial_error": sol.initial_error, "final_error": sol.final_error,
-                                              "iterations": sol.iterations, "converged": sol.converged,
-                                              "reason": sol.reason, "ok": solver_ok,
-                                              "damping_raised": sol.damping_raised,
+    info.update({"timing": timing, "solver": {**verdict, "damping_raised": sol.damping_raised,
                                               "regularised": {("calibration" if k < 0 else str(k)): v
                                                               for k, v in regularised.items()}},
                  "chi2": chi2, "frame": "ecef", "gnss_times": {k: v.tolist() for k, v in sg.gnss_times.items()},
                  "flags": flag_counts(flags)})
     log.info("smoother: %d keyframes, error %.6g -> %.6g in %d iterations, %.2f s", N, sol.initial_error,
              sol.final_error, sol.iterations, timing["total_s"])
-    return SmoothedResult(trajectory=traj, bias=bias_df, calibration=calib_df, calibration_covariance=cov_c,
-                          residuals=resid, solver_log=pd.DataFrame(sol.log), info=info, flags=flags)
+    result = SmoothedResult(trajectory=traj, bias=bias_df, calibration=calib_df, calibration_covariance=cov_c,
+                            residuals=resid, solver_log=pd.DataFrame(sol.log), info=info, flags=flags,
+                            bias_calibration_covariance=joint)
+    return result, MaskedResolver(sg, linearizer, values, settings, t0_ns, len(rec.gnss))

@@ -37,6 +37,7 @@ from bins500_graph.base.tables import (DTHETA_COLUMNS, DV_COLUMNS, GNSS_POS_SD_C
                                      NAV_COLUMNS, Recording, check_columns)
 from bins500_graph.prefilter.gaps import GAP_ACCEL_MPS2, GAP_RATE_RPS
 from bins500_graph.prefilter.stage import CleanImu
+from bins500_graph.smoother.batch import FactorBatch
 from bins500_graph.smoother.calibration_state import CalibrationState
 from bins500_graph.smoother.factors.bias_factor import bias_process, make_bias_factor
 from bins500_graph.smoother.factors.calibration_prior import make_bias_prior, make_calibration_prior
@@ -111,6 +112,7 @@ class SmootherGraph:
     calib_state : CalibrationState  the calibration variable's parameters (``calib_key``'s layout)
     settings : SmootherSettings
     info : dict  counts and choices
+    batch : FactorBatch  the IMU and GNSS factors as arrays (:mod:`bins500_graph.smoother.batch`)
     """
 
     graph: gtsam.NonlinearFactorGraph
@@ -123,6 +125,7 @@ class SmootherGraph:
     gnss_times: dict[str, np.ndarray]
     info: dict[str, Any]
     keepalive: list[Any] = field(default_factory=list)  # the factors, in graph order
+    batch: FactorBatch | None = None
 
     @property
     def n_keyframes(self) -> int:
@@ -291,6 +294,9 @@ def build_graph(rec: Recording, imu: CleanImu, initial: pd.DataFrame, settings: 
         graph.add(factor)
         types.append(kind)
         keep.append(factor)
+        return len(keep) - 1
+
+    batch = FactorBatch(n_kf, cs.size, settings.gnss.robust_kernel, float(settings.gnss.robust_threshold))
 
     for k in range(n_kf):
         values.insert(pose_key(k), gtsam.Pose3(gtsam.Rot3(R_eb[k]), p_e[k]))
@@ -312,7 +318,8 @@ def build_graph(rec: Recording, imu: CleanImu, initial: pd.DataFrame, settings: 
         keys = [pose_key(q), vel_key(q), pose_key(q + 1), vel_key(q + 1), bias_key(q)]
         if calib_key is not None:
             keys.append(calib_key)
-        add(make_imu_factor(keys, data, pre.covariance[q] + floor + gap_cov.get(q, 0.0)), "imu")
+        factor = make_imu_factor(keys, data, pre.covariance[q] + floor + gap_cov.get(q, 0.0))
+        batch.add_imu(add(factor, "imu"), factor, q, data)
 
     # bias process
     for q in range(n_kf - 1):
@@ -358,6 +365,7 @@ def build_graph(rec: Recording, imu: CleanImu, initial: pd.DataFrame, settings: 
         half_w = max(1, int(round(0.5 * g_cfg.omega_window_s / imu.interval_s)))
         cum_th = np.concatenate([np.zeros((1, 3)), np.cumsum(dth, axis=0)])
         cum_dt = np.concatenate([[0.0], np.cumsum(dt)])
+        epoch_of = np.flatnonzero(use)  # the rec.gnss row of each fix in use
         for e in range(len(gsel)):
             k = int(kf_of[e])
             off = float(t_gnss[e] - t_kf[k])
@@ -369,7 +377,8 @@ def build_graph(rec: Recording, imu: CleanImu, initial: pd.DataFrame, settings: 
                                 g_cfg.robust_threshold)
                 # the epoch is snapped to the keyframe: move the fix by the initial velocity
                 meas = pos_g[e] - v_e[k] * off
-                add(make_gnss_position_factor(pose_key(k), meas, lever, noise), "gnss_position")
+                factor = make_gnss_position_factor(pose_key(k), meas, lever, noise)
+                batch.add_gnss("gnss_position", add(factor, "gnss_position"), factor, k, int(epoch_of[e]), meas, lever)
                 gnss_pos_t.append(t_gnss[e])
                 n_pos += 1
             if g_cfg.use_velocity and np.all(np.isfinite(vel_gn[e])):
@@ -380,8 +389,10 @@ def build_graph(rec: Recording, imu: CleanImu, initial: pd.DataFrame, settings: 
                 cov = Rg[e] @ np.diag(sd_v[e] ** 2) @ Rg[e].T
                 noise = _robust(gtsam.noiseModel.Gaussian.Covariance(cov), g_cfg.robust_kernel,
                                 g_cfg.robust_threshold)
-                add(make_gnss_velocity_factor(pose_key(k), vel_key(k), Rg[e] @ vel_gn[e], lever, omega_eb_b,
-                                              noise), "gnss_velocity")
+                meas = Rg[e] @ vel_gn[e]
+                factor = make_gnss_velocity_factor(pose_key(k), vel_key(k), meas, lever, omega_eb_b, noise)
+                batch.add_gnss("gnss_velocity", add(factor, "gnss_velocity"), factor, k, int(epoch_of[e]), meas,
+                               np.cross(omega_eb_b, lever))
                 gnss_vel_t.append(t_gnss[e])
                 n_vel += 1
 
@@ -426,4 +437,4 @@ def build_graph(rec: Recording, imu: CleanImu, initial: pd.DataFrame, settings: 
     return SmootherGraph(graph=graph, values=values, t_kf=t_kf, factor_types=types, calib_key=calib_key,
                          calib_state=cs, settings=settings,
                          gnss_times={"gnss_position": np.array(gnss_pos_t), "gnss_velocity": np.array(gnss_vel_t)},
-                         info=info, keepalive=keep)
+                         info=info, keepalive=keep, batch=batch)

@@ -95,6 +95,11 @@ class SmoothedResult:
         Flagged segments (:data:`bins500_graph.base.flags.FLAG_COLUMNS`): the prefilter's and the
         reader's findings and the factors the smoother found far from the solution
         (:func:`bins500_graph.smoother.smoother_flags`).
+    bias_calibration_covariance : (6 + n_c, 6 + n_c) ndarray or None
+        Joint covariance (SI) of the residual biases of the keyframe in the middle of the drive
+        (:data:`BIAS_COLUMNS` order: gyro x/y/z, accel x/y/z) and the calibration corrections (the order
+        of ``calibration.index``): what the calibration gate needs (``calibration.posterior``).  Not
+        written by :meth:`save` (None after :meth:`load` and without covariance).
     """
 
     trajectory: pd.DataFrame
@@ -105,6 +110,7 @@ class SmoothedResult:
     solver_log: pd.DataFrame
     info: dict[str, Any] = field(default_factory=dict)
     flags: pd.DataFrame = field(default_factory=lambda: empty_flags())
+    bias_calibration_covariance: np.ndarray | None = None
 
     def calibration_estimate(self) -> dict[str, float]:
         """``{name: correction}`` in the unit of each name."""

@@ -134,17 +134,33 @@ class SolverResult:
     damping_raised: int = 0  # times lambda was raised because the damped system was not positive definite
 
 
+class GraphLinearizer:
+    """Error and whitened system of a graph through gtsam (every factor, Python ones by callback)."""
+
+    def __init__(self, graph: gtsam.NonlinearFactorGraph):
+        self.graph = graph
+
+    def error(self, values: gtsam.Values) -> float:
+        return float(self.graph.error(values))
+
+    def system(self, values: gtsam.Values, layout: KeyLayout):
+        return whitened_system(self.graph, values, layout)
+
+
 def levenberg_marquardt(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, *,
                         max_iterations: int = 30, lambda_initial: float = 1e-9, lambda_factor: float = 10.0,
                         lambda_max: float = 1e10, relative_error_tol: float = 1e-6,
                         absolute_error_tol: float = 1e-3, step_tol: float = 1e-10,
-                        chain: tuple[int, int] | None = None) -> SolverResult:
+                        chain: tuple[int, int] | None = None, linearizer=None) -> SolverResult:
     """Minimise ``graph.error`` from ``values`` (returned new; the input is not modified).
 
     ``chain = (n_keyframes, n_calib)`` declares the smoother's chain-plus-arrow structure (15
     columns per keyframe in sorted key order, the calibration last): the damped system is then
     solved by the linear-time block recursion of
     :class:`bins500_graph.smoother.covariance.ChainArrowSystem`; otherwise by sparse LU.
+    ``linearizer``: an object with ``error(values)`` and ``system(values, layout) -> (A, b)`` for the
+    same graph (default :class:`GraphLinearizer`: gtsam's own;
+    :class:`bins500_graph.smoother.batch.BatchedLinearizer` evaluates the IMU and GNSS factors vectorised).
 
     Raises
     ------
@@ -152,8 +168,9 @@ def levenberg_marquardt(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
         Non-finite error at the initial values.
     """
     layout = KeyLayout.from_values(values)
+    lin = GraphLinearizer(graph) if linearizer is None else linearizer
     t_start = time.perf_counter()
-    err = float(graph.error(values))
+    err = float(lin.error(values))
     if not np.isfinite(err):
         raise Bins500Error("smoother: the graph error at the initial values is not finite")
     err0 = err
@@ -164,7 +181,7 @@ def levenberg_marquardt(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
     it = 0
     damping_raised = 0
     for it in range(1, max_iterations + 1):
-        A, b = whitened_system(graph, values, layout)
+        A, b = lin.system(values, layout)
         if chain is not None:
             system = ChainArrowSystem(None, chain[0], chain[1], jacobian=A)
             g = A.T @ b
@@ -187,7 +204,7 @@ def levenberg_marquardt(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
             Ad = A @ delta
             predicted = float(delta @ (A.T @ b) - 0.5 * Ad @ Ad)
             new_values = values.retract(layout.to_vector_values(delta))
-            new_err = float(graph.error(new_values))
+            new_err = float(lin.error(new_values))
             rho = (err - new_err) / predicted if predicted > 0 else -1.0
             step_norm = float(np.linalg.norm(delta / scale))
             if np.isfinite(new_err) and new_err <= err:
