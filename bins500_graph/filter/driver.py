@@ -10,6 +10,12 @@
    the clock diagnostic (:mod:`~bins500_graph.filter.clock`) following along; then on to the end;
 4. the mode table and the result (:mod:`bins500_graph.filter.assemble`).
 
+:class:`ForwardRun` holds one run between these steps: :meth:`~ForwardRun.navigate` stops after the
+epochs up to a time, :meth:`~ForwardRun.snapshot` and :meth:`~ForwardRun.restore` return to that
+point with another GNSS mask.  A masked run is the unmasked one up to its first masked epoch, so the
+outage protocol (:func:`run_patterns`) runs each pattern from a snapshot of the aided run taken there,
+not from ``t = 0`` (the result is the same as a run from the start: ``tests/test_forward_filter.py``).
+
 The error models are plug-ins behind :mod:`bins500_graph.filter.protocol`, registered in
 :data:`ERROR_MODELS` under the names of the ``filter.model`` key.
 
@@ -25,7 +31,10 @@ Chernodarov et al., the BINS-500 paper, observations (1)-(5) and the cyclogram.
 
 from __future__ import annotations
 
+import copy
+import dataclasses
 import time
+from dataclasses import dataclass
 from typing import Any, Mapping
 
 import numpy as np
@@ -64,66 +73,200 @@ def model_class(name: str) -> type:
 def run(rec: Recording, config: Mapping[str, Any] | None, calibration: Calibration | None = None, *,
         gnss_mask: np.ndarray | None = None, init: str | None = None, imu: CleanImu | None = None) -> ForwardResult:
     """The forward run of :func:`bins500_graph.filter.forward.run_forward` (same parameters)."""
-    if init not in (None, "truth"):
-        raise Bins500Error(f"init must be None or 'truth', got {init!r}")
-    clock0 = time.perf_counter()
-    st = FilterSettings.from_config(config)
-    cls = model_class(st.error_model)
-    cal = calibration_for(rec, calibration)
-    imu, pre_info = imu_for_run(rec, cal, config, imu)
-    clock_pre = time.perf_counter()
-    t, dt, dth, dv = imu_arrays(imu)
-    model: ErrorModel = cls.for_run(st, t, dt, dth, dv)
-    info: dict[str, Any] = {"model": model.name, "state_set": model.layout.name, "n_states": model.n,
-                            "state_labels": list(model.layout.labels), "strapdown_method": st.strapdown_method,
-                            "calibration_serial": cal.unit_serial, **pre_info,
-                            "covariance_step_samples": model.cov_every, "output_step_samples": model.out_every}
-    installation = rec.meta.installation
-    ctx = RunContext(rec=rec, settings=st, gnss=gnss_inputs(rec.gnss, gnss_mask, st.gnss),
-                     lever_b=np.asarray(installation.lever_imu_to_ant_b, float),
-                     R_vb=np.asarray(installation.R_vb, float),
-                     sensor_sd=sensor_prior_sd(model.ned_layout, st.prior, cal), t_start=float(t[0] - dt[0]),
-                     recorder=Recorder(), info=info, imu=imu)
-    robust = st.robust
-    monitor = ConsistencyMonitor(robust.monitor_window, robust.monitor_threshold)
+    fr = ForwardRun(rec, config, calibration, gnss_mask=gnss_mask, init=init, imu=imu)
+    fr.navigate()
+    return fr.finish()
 
-    def aligner_for(m: ErrorModel) -> ErrorModel:
-        if m.in_motion_alignment_by is None:
-            return m
-        return model_class(m.in_motion_alignment_by).for_run(st, t, dt, dth, dv)
 
-    t_nav_start, t_updates_from = initialise(model, ctx, init, aligner_for)
-    updater = RobustUpdater(robust.gate_inflate_prob, robust.gate_reject_prob,
-                            (model.sd0 * robust.sd_min_fraction) ** 2, model.variance_bounds(robust),
-                            robust.max_consecutive_rejections)
-    epochs, used_times, clock = navigate(model, ctx, updater, monitor, t_nav_start, t_updates_from)
-    model.run_to(len(t))
-    mode_df = navigation_modes(ctx.modes, t_nav_start, used_times, float(t[-1]), st.gnss.max_gap_s)
-    clock_filter = time.perf_counter()
-    result = assemble(model, rec, imu, mode_df, ctx.recorder, epochs, info, t_nav_start, monitor, clock.rows)
-    check_finite(result.trajectory, t_nav_start)
-    if model.layout.labels != model.ned_layout.labels:
-        result.info["state_labels_phi_equivalent"] = list(model.ned_layout.labels)
-    result.info["timing_s"] = {"prefilter": clock_pre - clock0, "filter": clock_filter - clock_pre,
-                               "assemble": time.perf_counter() - clock_filter}
-    return result
+@dataclass
+class NavState:
+    """The collectors of the navigation step: epoch log, used epochs, clock diagnostic, the gap walk, the
+    protection (non-finite state, lock-out of the aiding: ``filter.recovery``) and the position ``next`` in
+    the epochs after ``t_updates_from`` still to process."""
+
+    epochs: EpochLog
+    used_times: list
+    clock: ClockSensitivity
+    gaps: GapCrossing
+    protection: Protection
+    next: int = 0
+
+    @classmethod
+    def start(cls, model: ErrorModel, ctx: RunContext, updater: RobustUpdater, t_nav_start: float) -> "NavState":
+        clock = ClockSensitivity(model.n, t_nav_start)
+        return cls(EpochLog(), [], clock, GapCrossing(ctx.imu.gaps(), model.k, ctx.info),
+                   Protection(model, ctx, updater, clock))
+
+
+class ForwardRun:
+    """One forward run between its steps (module docstring): made = prologue and initialisation done."""
+
+    def __init__(self, rec: Recording, config: Mapping[str, Any] | None, calibration: Calibration | None = None, *,
+                 gnss_mask: np.ndarray | None = None, init: str | None = None, imu: CleanImu | None = None):
+        if init not in (None, "truth"):
+            raise Bins500Error(f"init must be None or 'truth', got {init!r}")
+        self.clock0 = time.perf_counter()
+        st = FilterSettings.from_config(config)
+        cls = model_class(st.error_model)
+        cal = calibration_for(rec, calibration)
+        imu, pre_info = imu_for_run(rec, cal, config, imu)
+        self.clock_pre = time.perf_counter()
+        t, dt, dth, dv = imu_arrays(imu)
+        model: ErrorModel = cls.for_run(st, t, dt, dth, dv)
+        info: dict[str, Any] = {"model": model.name, "state_set": model.layout.name, "n_states": model.n,
+                                "state_labels": list(model.layout.labels), "strapdown_method": st.strapdown_method,
+                                "calibration_serial": cal.unit_serial, **pre_info,
+                                "covariance_step_samples": model.cov_every, "output_step_samples": model.out_every}
+        installation = rec.meta.installation
+        self.gnss_all = gnss_inputs(rec.gnss, None, st.gnss)  # a mask only narrows ``usable``
+        ctx = RunContext(rec=rec, settings=st, gnss=self._masked_inputs(gnss_mask),
+                         lever_b=np.asarray(installation.lever_imu_to_ant_b, float),
+                         R_vb=np.asarray(installation.R_vb, float),
+                         sensor_sd=sensor_prior_sd(model.ned_layout, st.prior, cal), t_start=float(t[0] - dt[0]),
+                         recorder=Recorder(), info=info, imu=imu)
+        robust = st.robust
+        monitor = ConsistencyMonitor(robust.monitor_window, robust.monitor_threshold)
+
+        def aligner_for(m: ErrorModel) -> ErrorModel:
+            if m.in_motion_alignment_by is None:
+                return m
+            return model_class(m.in_motion_alignment_by).for_run(st, t, dt, dth, dv)
+
+        self.t_nav_start, self.t_updates_from = initialise(model, ctx, init, aligner_for)
+        self.updater = RobustUpdater(robust.gate_inflate_prob, robust.gate_reject_prob,
+                                     (model.sd0 * robust.sd_min_fraction) ** 2, model.variance_bounds(robust),
+                                     robust.max_consecutive_rejections)
+        self.rec, self.imu, self.model, self.ctx, self.monitor = rec, imu, model, ctx, monitor
+        self.config, self.calibration = config, cal
+        self.state = NavState.start(model, ctx, self.updater, self.t_nav_start)
+
+    def _masked_inputs(self, gnss_mask: np.ndarray | None):
+        if gnss_mask is None:
+            return self.gnss_all
+        gnss_mask = np.asarray(gnss_mask, bool)
+        if gnss_mask.shape != (len(self.gnss_all.t_s),):
+            raise Bins500Error(f"gnss_mask has shape {gnss_mask.shape}, expected ({len(self.gnss_all.t_s)},)")
+        return dataclasses.replace(self.gnss_all, usable=self.gnss_all.usable & gnss_mask)
+
+    def navigate(self, until_s: float | None = None) -> None:
+        """Process the GNSS epochs up to ``until_s`` [s] (all when None)."""
+        navigate(self.model, self.ctx, self.updater, self.monitor, self.t_nav_start, self.t_updates_from,
+                 state=self.state, until_s=until_s)
+
+    def snapshot(self) -> dict:
+        """Where the run stands (model, updater, monitor, collectors, context); see :meth:`restore`."""
+        st, ctx = self.state, self.ctx
+        pr = st.protection
+        return {"model": self.model.snapshot(), "small": copy.deepcopy(
+                    (self.updater, self.monitor, st.clock.sig, st.clock.t_prev, st.gaps.p, st.next, ctx.info,
+                     ctx.modes, self.model.F)),
+                "protection": copy.deepcopy((pr.n_seen, pr.runs, pr.n_reinit, pr.good, pr.good_t)),
+                "n_clock": len(st.clock.rows), "n_used": len(st.used_times), "n_innov": len(ctx.recorder.innov),
+                "n_epochs": len(st.epochs.t)}
+
+    def restore(self, snap: dict, gnss_mask: np.ndarray | None = None) -> None:
+        """Return to ``snap`` and go on with ``gnss_mask`` (which must keep every epoch processed so far)."""
+        self.model.restore(snap["model"])
+        st, ctx = self.state, self.ctx
+        (self.updater, self.monitor, st.clock.sig, st.clock.t_prev, st.gaps.p, st.next, info,
+         ctx.modes, self.model.F) = copy.deepcopy(snap["small"])
+        ctx.info.clear()
+        ctx.info.update(info)
+        st.gaps.info = ctx.info
+        pr = st.protection
+        pr.n_seen, pr.runs, pr.n_reinit, pr.good, pr.good_t = copy.deepcopy(snap["protection"])
+        pr.updater = self.updater
+        pr.events = ctx.info.setdefault("reinit", [])
+        del st.clock.rows[snap["n_clock"]:]
+        del st.used_times[snap["n_used"]:]
+        del ctx.recorder.innov[snap["n_innov"]:]
+        for name in ("t", "nav", "sd", "used", "cov"):
+            del getattr(st.epochs, name)[snap["n_epochs"]:]
+        ctx.gnss = self._masked_inputs(gnss_mask)
+
+    def run_aided(self, snapshot_times_s) -> tuple[ForwardResult, dict[float, dict | None]]:
+        """Navigate the whole drive with every fix, stopping at each of ``snapshot_times_s`` [s] for a
+        :meth:`snapshot` (None for a time at or before the first GNSS update: nothing to skip there).
+
+        Returns the aided result and ``{time: snapshot}``.
+        """
+        snaps: dict[float, dict | None] = {}
+        for t_s in sorted(set(float(t) for t in snapshot_times_s)):
+            if t_s <= self.t_updates_from:
+                snaps[t_s] = None
+                continue
+            self.navigate(until_s=t_s)
+            snaps[t_s] = self.snapshot()
+        self.navigate()
+        return self.finish(), snaps
+
+    def run_pattern(self, snap: dict | None, gnss_mask: np.ndarray) -> ForwardResult:
+        """The run with ``gnss_mask`` from ``snap`` of :meth:`run_aided` (every epoch up to the snapshot kept
+        by the mask); the result is that of a run from the start with the mask.
+
+        Restoring truncates the collectors and output rows to the snapshot, so the patterns of one
+        ``ForwardRun`` must go in the order of *decreasing* snapshot time (no snapshot restored after an
+        earlier one).  ``snap`` None: a run from the start.
+        """
+        if snap is None:
+            return run(self.rec, self.config, self.calibration, gnss_mask=gnss_mask, imu=self.imu)
+        self.restore(snap, gnss_mask)
+        self.navigate()
+        return self.finish()
+
+    def finish(self) -> ForwardResult:
+        """Propagate to the last sample and assemble the result (the run can be restored afterwards)."""
+        model, ctx, st = self.model, self.ctx, self.ctx.settings
+        t = model.t
+        model.run_to(len(t))
+        mode_df = navigation_modes(list(ctx.modes), self.t_nav_start, self.state.used_times, float(t[-1]),
+                                   st.gnss.max_gap_s)
+        clock_filter = time.perf_counter()
+        result = assemble(model, self.rec, self.imu, mode_df, ctx.recorder, self.state.epochs, ctx.info,
+                          self.t_nav_start, self.monitor, self.state.clock.rows)
+        check_finite(result.trajectory, self.t_nav_start)
+        if model.layout.labels != model.ned_layout.labels:
+            result.info["state_labels_phi_equivalent"] = list(model.ned_layout.labels)
+        result.info["timing_s"] = {"prefilter": self.clock_pre - self.clock0, "filter": clock_filter - self.clock_pre,
+                                   "assemble": time.perf_counter() - clock_filter}
+        return result
+
+
+def run_patterns(rec: Recording, config: Mapping[str, Any] | None, calibration: Calibration | None,
+                 patterns: list[tuple[np.ndarray, float]], *, imu: CleanImu | None = None) -> list[ForwardResult]:
+    """The aided run and one run per GNSS mask ``(gnss_mask, t_first_s)``, each from a snapshot of the
+    aided run (:meth:`ForwardRun.run_aided`, :meth:`ForwardRun.run_pattern`); returns ``[aided, *patterns]``
+    with the results of ``run(..., gnss_mask=mask)``."""
+    fr = ForwardRun(rec, config, calibration, imu=imu)
+    base, snaps = fr.run_aided([t for _, t in patterns])
+    out: dict[int, ForwardResult] = {}
+    for j in sorted(range(len(patterns)), key=lambda j: -patterns[j][1]):
+        out[j] = fr.run_pattern(snaps[float(patterns[j][1])], patterns[j][0])
+    return [base] + [out[j] for j in range(len(patterns))]
 
 
 def navigate(model: ErrorModel, ctx: RunContext, updater: RobustUpdater, monitor: ConsistencyMonitor,
-             t_nav_start: float, t_updates_from: float) -> tuple[EpochLog, list[float], ClockSensitivity]:
+             t_nav_start: float, t_updates_from: float, *, state: NavState | None = None,
+             until_s: float | None = None) -> NavState:
     """The GNSS epochs after ``t_updates_from``: IMU gaps, propagation, position and velocity updates.
 
-    Returns the epoch log, the times of the epochs whose update was used and the clock diagnostic."""
+    Goes on from ``state`` (a new one when None) and stops before the first epoch after ``until_s``;
+    returns the state: the epoch log, the times of the epochs whose update was used, the clock
+    diagnostic."""
     t, g, st = model.t, ctx.gnss, ctx.settings
     gs = st.gnss
-    epochs, used_times = EpochLog(), []
+    if state is None:
+        state = NavState.start(model, ctx, updater, t_nav_start)
+    epochs, used_times, clock, gaps = state.epochs, state.used_times, state.clock, state.gaps
+    protection = state.protection
     nav_idx = np.flatnonzero(g.t_s > t_updates_from) if len(g) else np.zeros(0, int)
     use_robust = st.robust.enabled
-    clock = ClockSensitivity(model.n, t_nav_start)
-    gaps = GapCrossing(ctx.imu.gaps(), model.k, ctx.info)
-    protection = Protection(model, ctx, updater, clock)  # non-finite state, lock-out of the aiding
-    for gi in nav_idx:
+    while state.next < len(nav_idx):
+        gi = nav_idx[state.next]
         tg = g.t_s[gi]
+        if until_s is not None and tg > until_s:
+            return state
+        state.next += 1
         i1 = int(np.searchsorted(t, tg, side="right"))
         if i1 <= model.k:
             continue
@@ -148,4 +291,5 @@ def navigate(model: ErrorModel, ctx: RunContext, updater: RobustUpdater, monitor
         if used:
             used_times.append(tg)
         epochs.record(t[model.k - 1], model, used)
-    return epochs, used_times, clock
+    state.next = len(nav_idx)
+    return state

@@ -52,3 +52,12 @@ def run_forward(rec: Recording, config: Mapping[str, Any] | None, calibration: C
         ``nav_cov`` (pos NED m, vel, phi).
     """
     return driver.run(rec, config, calibration, gnss_mask=gnss_mask, init=init, imu=imu)
+
+
+def start_forward(rec: Recording, config: Mapping[str, Any] | None, calibration: Calibration | None = None, *,
+                  imu: CleanImu | None = None) -> driver.ForwardRun:
+    """A forward run with its prologue and initialisation done, to be navigated with snapshots (the outage
+    protocol: :meth:`~bins500_graph.filter.driver.ForwardRun.run_aided`, then
+    :meth:`~bins500_graph.filter.driver.ForwardRun.run_pattern` per GNSS mask in the order of decreasing
+    first-outage time).  Parameters as :func:`run_forward`."""
+    return driver.ForwardRun(rec, config, calibration, imu=imu)
