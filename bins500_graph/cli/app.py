@@ -302,12 +302,14 @@ def evaluate(
     reference_time_offset: float = typer.Option(0.0, "--reference-time-offset", help=REFERENCE_HELP["time_offset"]),
     reference_topic: Optional[str] = typer.Option(None, "--reference-topic", help=REFERENCE_HELP["topic"]),
     reference_origin: Optional[str] = typer.Option(None, "--reference-origin", help=REFERENCE_HELP["origin"]),
+    workers: int = typer.Option(0, "--workers", min=0,
+                                help="Processes for the masked runs of the protocol (0: every core; 1: none)."),
 ):
     """Run the outage protocol for the forward (and smoothed) solutions."""
     _run("evaluate", recording=recording, calib=calib, config=config, model=model, outage=outage,
          period=period, out=out, json_out=json_out, smoother=smoother,
          reference=_reference_options(reference, reference_format, reference_lever, reference_time_offset,
-                                           reference_topic, reference_origin))
+                                      reference_topic, reference_origin), workers=workers)
 
 
 @app.command()

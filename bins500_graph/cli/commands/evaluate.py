@@ -35,7 +35,7 @@ MODELS = ("phi", "bins500-17")
 
 def run(recording: Path, calib: Path | None, config: Path | None, model: str, outage: float | None,
         period: float | None, out: Path, json_out: bool = False, smoother: bool = False,
-        quiet: bool = False, reference=None) -> dict:
+        quiet: bool = False, reference=None, workers: int | None = None) -> dict:
     """Run the protocol and write the run folder; returns the summary dict.
 
     Parameters
@@ -55,6 +55,7 @@ def run(recording: Path, calib: Path | None, config: Path | None, model: str, ou
         ``--reference FILE`` and its lever arm and time offset
         (:class:`bins500_graph.cli.reference_options.ReferenceOptions`): the errors are computed against it
         where the recording has no truth.
+    workers : int, optional  processes for the masked runs (None or 0: every available core; 1: none)
     """
 
     if model is not None and model not in MODELS:
@@ -70,11 +71,13 @@ def run(recording: Path, calib: Path | None, config: Path | None, model: str, ou
         cfg = load_config(config, {"filter": {"model": model}})  # None: the file (or default) decides
         cal = load_calibration(calib) if calib is not None else None
         rec_block = run_folder.recording_block(recording, rec)
-    result = evaluate(rec, cfg, cal, outage_s=outage, period_s=period, smoothed=smoother)
-    # the forward stage ran the protocol (1 + 3 per outage length runs) on one shared prefilter pass
-    for stage in ("prefilter", "forward", "smoother"):
-        if stage != "smoother" or smoother:
-            timer.add(stage, result["timing_s"][stage])
+    result = evaluate(rec, cfg, cal, outage_s=outage, period_s=period, smoothed=smoother, workers=workers)
+    # the protocol's runs (1 + 3 per outage length, forward and smoothed) on one shared prefilter pass:
+    # forward and smoother are summed over the worker processes; their parts follow
+    # (forward_aided, forward_patterns, smoother_aided, smoother_patterns, patterns_wall)
+    for stage, seconds in result["timing_s"].items():
+        if not stage.startswith("smoother") or smoother:
+            timer.add(stage, seconds)
     forward_result = result.pop("result")
     smoothed_result = result.pop("smoothed_result")
     with timer("write"):
@@ -97,6 +100,7 @@ def run(recording: Path, calib: Path | None, config: Path | None, model: str, ou
                                      else None),
         config=cfg, calibration_file=str(calib) if calib is not None else "factory snapshot",
         model=cfg["filter"]["model"], state_set=forward_result.info.get("state_set"), **reference_summary(rec),
+        workers=result["workers"],
         **extra)
     path = run_folder.write_summary(out, summary)
     if json_out:
