@@ -157,9 +157,10 @@ def run_task(task: Task) -> dict[str, Any]:
         metrics: dict[str, Any] = {}
         result = None
         for length, period in task.outages:
-            # one evaluate per outage length (each repeats the GNSS-aided base run; lengths are few)
+            # one evaluate per outage length (each repeats the GNSS-aided base run; lengths are few);
+            # the sweep spreads its variants over the cores, so the protocol runs in process here
             result = evaluate(rec, task.config, cal, outage_s=length, period_s=period,
-                              smoothed=task.variant.smoothed, imu=clean)
+                              smoothed=task.variant.smoothed, imu=clean, workers=1)
             for name, value in metrics_of(result, [(length, period)]).items():
                 if metrics.get(name) is None:
                     metrics[name] = value
