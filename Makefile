@@ -10,6 +10,7 @@ $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
 	$(PY) -m pip install --quiet -e '.[dev,report,distributed,identify,ros2]'
+	$(PY) -m bins500_graph.cli.warmup
 	touch $(STAMP)
 
 install: $(STAMP)
