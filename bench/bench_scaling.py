@@ -2,20 +2,24 @@
 
 Usage::
 
-    .venv/bin/python bench/bench_scaling.py [--durations 1800 3600 7200] [--imu-rate 1000]
-                                            [--outage 60 --period 180]
+    nice -n 10 .venv/bin/python bench/bench_scaling.py [--durations 1800 3600 7200 14400] [--imu-rate 1000]
+                                                       [--outage 60 --period 180]
 
 For each duration a ``demo``-profile drive (seed 0, 1 kHz IMU, 1 Hz GNSS) is simulated once and cached
 in ``data/`` (git-ignored; ``data/bench_forward_demo_3600s_1000hz.mcap`` is the forward/smoother
-benchmarks' drive).  Each command runs in a fresh process (so its peak RSS is its own and numba's
+benchmarks' drive; the 30-min 1 kHz drive is the demo's own ``data/demo.mcap`` when present, the same
+simulation).  Each command runs in a fresh process (so its peak RSS is its own and numba's
 on-disk cache is warm after the first) and the numbers are read from the ``summary.json`` it wrote
 (``timing_s``, ``peak_rss_mb``):
 
 - ``bins500 calibrate REC --calib <factory snapshot> -o NEW.yaml --out RUN/`` (prefilter, forward,
   smoother with calibration states and the joint posterior);
 - ``bins500 evaluate REC --outage 60 --period 180 --out RUN/`` (one outage length, three shifted
-  patterns: 1 + 3 forward runs and 1 + 3 smoother runs; the default 30/60/120 s protocol costs
-  about 2.5 times as much).
+  patterns: 1 + 3 forward runs and 1 + 3 smoother runs, the masked ones on the machine's cores).
+
+CPU time (user + system of the command and its worker processes, ``getrusage(RUSAGE_CHILDREN)``) is
+given beside the wall time: on a shared machine it is the steadier figure.  The growth exponent of a
+column is the least-squares slope of log(value) on log(duration) over the drives (1 = linear).
 
 Writes ``bench/out/scaling.md`` and ``bench/out/scaling.json``.
 """
@@ -24,7 +28,9 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
+import resource
 import subprocess
 import sys
 import time
@@ -32,6 +38,7 @@ from datetime import datetime, timezone
 from pathlib import Path
 from _machine import machine  # noqa: E402 (bench/ is on sys.path)
 
+LOAD0 = os.getloadavg()[0]
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
 OUT = HERE / "out"
@@ -42,6 +49,9 @@ BINS500 = str(Path(sys.executable).with_name("bins500"))
 def drive(duration_s: float, imu_rate_hz: float) -> Path:
     """The cached simulated drive of this length (simulated in a subprocess when absent)."""
     path = DATA / f"bench_forward_demo_{int(duration_s)}s_{int(imu_rate_hz)}hz.mcap"
+    demo = DATA / "demo.mcap"  # bins500 demo's drive: simulate("demo", seed=0), 1800 s at 1 kHz, 1 Hz GNSS
+    if not path.exists() and duration_s == 1800.0 and imu_rate_hz == 1000.0 and demo.exists():
+        return demo
     if not path.exists():
         DATA.mkdir(parents=True, exist_ok=True)
         t0 = time.perf_counter()
@@ -66,12 +76,15 @@ def factory_file(rec_path: Path, work: Path) -> Path:
 def run_command(args: list[str], out: Path) -> dict:
     """Run one bins500 command in a fresh process; its summary.json plus the wall time seen from here."""
     t0 = time.perf_counter()
+    r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     proc = subprocess.run([BINS500] + args + ["--out", str(out)], cwd=ROOT, capture_output=True, text=True)
     wall = time.perf_counter() - t0
+    r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)
     if proc.returncode != 0:
         raise SystemExit(f"bins500 {' '.join(args)} failed ({proc.returncode}): {proc.stderr.strip()[-800:]}")
     summary = json.loads((out / "summary.json").read_text())
-    return {"wall_s": wall, "timing_s": summary.get("timing_s", {}), "peak_rss_mb": summary.get("peak_rss_mb"),
+    return {"wall_s": wall, "cpu_s": cpu, "timing_s": summary.get("timing_s", {}), "peak_rss_mb": summary.get("peak_rss_mb"),
             "samples": summary.get("recording", {}), "smoother_info": summary.get("smoother_info"),
             "forward": summary.get("forward"), "smoothed": summary.get("smoothed")}
 
@@ -86,9 +99,20 @@ def fmt(x, digits=1) -> str:
     return "-" if x is None else f"{x:.{digits}f}"
 
 
+def growth(durations: list[float], values: list) -> str:
+    """Least-squares slope of log(value) on log(duration) ("-" with fewer than two positive values)."""
+    pts = [(math.log(d), math.log(v)) for d, v in zip(durations, values) if v is not None and v > 0]
+    if len(pts) < 2:
+        return "-"
+    mx = sum(p[0] for p in pts) / len(pts)
+    my = sum(p[1] for p in pts) / len(pts)
+    sxx = sum((p[0] - mx) ** 2 for p in pts)
+    return f"{sum((p[0] - mx) * (p[1] - my) for p in pts) / sxx:.2f}" if sxx > 0 else "-"
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--durations", type=float, nargs="+", default=[1800.0, 3600.0, 7200.0])
+    parser.add_argument("--durations", type=float, nargs="+", default=[1800.0, 3600.0])
     parser.add_argument("--imu-rate", type=float, default=1000.0)
     parser.add_argument("--outage", type=float, default=60.0)
     parser.add_argument("--period", type=float, default=180.0)
@@ -106,11 +130,11 @@ def main() -> None:
         print(f"== {rec.name}: calibrate", flush=True)
         c = run_command(["calibrate", str(rec), "--calib", str(cal), "-o", str(work / "refined.yaml"), "--force"],
                         work / "calibrate")
-        print(f"   {c['wall_s']:.1f} s, {c['peak_rss_mb']:.0f} MB  {c['timing_s']}", flush=True)
+        print(f"   {c['wall_s']:.1f} s (CPU {c['cpu_s']:.1f} s), {c['peak_rss_mb']:.0f} MB  {c['timing_s']}", flush=True)
         print(f"== {rec.name}: evaluate --outage {args.outage:g} --period {args.period:g}", flush=True)
         e = run_command(["evaluate", str(rec), "--outage", f"{args.outage:g}", "--period", f"{args.period:g}"],
                         work / "evaluate")
-        print(f"   {e['wall_s']:.1f} s, {e['peak_rss_mb']:.0f} MB  {e['timing_s']}", flush=True)
+        print(f"   {e['wall_s']:.1f} s (CPU {e['cpu_s']:.1f} s), {e['peak_rss_mb']:.0f} MB  {e['timing_s']}", flush=True)
         rows.append({"duration_s": duration, "recording": rec.name, "size_mb": rec.stat().st_size / 1e6,
                      "calibrate": c, "evaluate": e})
 
@@ -127,11 +151,13 @@ def main() -> None:
         f"- `calibrate`: `bins500 calibrate REC --calib factory.yaml -o refined.yaml --out RUN/` (the recording's "
         "factory snapshot as the parent; smoother with the default `scale_misalign` calibration states)",
         f"- `evaluate`: `bins500 evaluate REC --outage {args.outage:g} --period {args.period:g} --out RUN/` "
-        "(1 + 3 forward runs and 1 + 3 smoother runs)",
+        "(1 + 3 forward runs and 1 + 3 smoother runs; forward and smoother summed over the worker processes, "
+        "patterns: the wall time of the masked runs)",
+        f"- load average (1 min) at the start {LOAD0:.1f}, at the end {os.getloadavg()[0]:.1f} (2 cores)",
         "",
-        "| drive | IMU samples | calibrate: read | prefilter | forward | smoother (+posterior) | total | peak RSS |"
-        " evaluate: forward (4 runs) | smoother (4 runs) | total | peak RSS |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+        "| drive | IMU samples | calibrate: read | prefilter | forward | smoother (+posterior) | total | CPU | peak RSS |"
+        " evaluate: forward (4 runs) | smoother (4 runs) | patterns (wall) | total | CPU | peak RSS |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for r in rows:
         c, e = r["calibrate"]["timing_s"], r["evaluate"]["timing_s"]
@@ -141,8 +167,22 @@ def main() -> None:
         lines.append(
             f"| {r['duration_s'] / 60:.0f} min | {n_samples} | {fmt(c.get('read'))} s | {fmt(c.get('prefilter'))} s | "
             f"{fmt(c.get('forward'))} s | {fmt(_sum(c.get('smoother'), c.get('posterior')))} s | {fmt(c.get('total'))} s | "
-            f"{fmt(r['calibrate']['peak_rss_mb'], 0)} MB | {fmt(e.get('forward'))} s | {fmt(e.get('smoother'))} s | "
-            f"{fmt(e.get('total'))} s | {fmt(r['evaluate']['peak_rss_mb'], 0)} MB |")
+            f"{fmt(r['calibrate']['cpu_s'])} s | {fmt(r['calibrate']['peak_rss_mb'], 0)} MB | {fmt(e.get('forward'))} s | "
+            f"{fmt(e.get('smoother'))} s | {fmt(e.get('patterns_wall'))} s | {fmt(e.get('total'))} s | "
+            f"{fmt(r['evaluate']['cpu_s'])} s | {fmt(r['evaluate']['peak_rss_mb'], 0)} MB |")
+    if len(rows) >= 2:
+        d = [r["duration_s"] for r in rows]
+        ct = [r["calibrate"]["timing_s"] for r in rows]
+        et = [r["evaluate"]["timing_s"] for r in rows]
+        lines.append(
+            f"| growth exponent | | {growth(d, [c.get('read') for c in ct])} | {growth(d, [c.get('prefilter') for c in ct])} | "
+            f"{growth(d, [c.get('forward') for c in ct])} | "
+            f"{growth(d, [_sum(c.get('smoother'), c.get('posterior')) for c in ct])} | "
+            f"{growth(d, [c.get('total') for c in ct])} | {growth(d, [r['calibrate']['cpu_s'] for r in rows])} | "
+            f"{growth(d, [r['calibrate']['peak_rss_mb'] for r in rows])} | {growth(d, [e.get('forward') for e in et])} | "
+            f"{growth(d, [e.get('smoother') for e in et])} | {growth(d, [e.get('patterns_wall') for e in et])} | "
+            f"{growth(d, [e.get('total') for e in et])} | {growth(d, [r['evaluate']['cpu_s'] for r in rows])} | "
+            f"{growth(d, [r['evaluate']['peak_rss_mb'] for r in rows])} |")
     if len(rows) >= 2:
         first, last = rows[0], rows[-1]
         k = last["duration_s"] / first["duration_s"]
