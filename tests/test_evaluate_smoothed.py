@@ -53,7 +53,8 @@ def test_summary_layout_and_smoothed_below_forward(run_dir, valid_summary):
     f, s = summary["forward"]["outage"]["30"], summary["smoothed"]["outage"]["30"]
     assert 0.0 < s < f, (f, s)
     assert summary["smoothed"]["pos_rms_h_m"] < summary["forward"]["pos_rms_h_m"]
-    assert set(summary["timing_s"]) >= {"read", "prefilter", "forward", "smoother", "total"}
+    assert set(summary["timing_s"]) >= {"read", "prefilter", "forward", "smoother", "total", "forward_aided",
+                                        "forward_patterns", "smoother_aided", "smoother_patterns", "patterns_wall"}
     assert summary["timing_s"]["smoother"] > 0.0
     assert summary["solver"]["ok"] is True and "smoother_errors" not in summary
     details = json.loads((run_dir / "evaluate_outages.json").read_text())["30"]
@@ -146,8 +147,10 @@ def test_report_draws_the_smoothed_figures(run_dir, valid_summary):
     # the report's own time is recorded in the summary; the provenance tables every stage
     assert summary["timing_s"]["report"] > 0
     assert "Stage timings" in page
-    for stage in ("read", "prefilter", "forward", "smoother", "report", "total"):
+    for stage in ("read", "prefilter", "forward", "smoother", "report", "total", "forward_aided", "forward_patterns",
+                  "smoother_aided", "smoother_patterns", "patterns_wall"):
         assert f'<td class="l">{stage}</td>' in page, stage
+    assert "summed over the worker processes" in page  # the protocol's parts say what they measure
 
 
 def test_gnss_reference_without_truth(drive):

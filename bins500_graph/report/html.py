@@ -201,6 +201,14 @@ def _calibration_file_text(value) -> str:
     return str(value)
 
 
+# the outage protocol's parts (evaluation.protocol.evaluate, docs/evaluation.md)
+STAGE_NOTES = {"forward_aided": "GNSS-aided forward run, with the patterns' snapshots",
+               "smoother_aided": "GNSS-aided smoother run",
+               "forward_patterns": "masked forward runs from their snapshots, summed over the worker processes",
+               "smoother_patterns": "masked smoother solves, summed over the worker processes",
+               "patterns_wall": "wall time of all masked runs (worker processes in parallel)"}
+
+
 def stage_timing_rows(timing_s: dict[str, Any] | None, report_s: float | None = None) -> list[dict[str, Any]]:
     """Rows ``{stage, seconds, note}`` of the stage-timing table: the run's ``timing_s`` in pipeline order
     (:data:`bins500_graph.io.run_folder.STAGES`, then the command's own stages, then ``total``), the
@@ -209,7 +217,7 @@ def stage_timing_rows(timing_s: dict[str, Any] | None, report_s: float | None = 
     order = list(run_folder.STAGES) + [k for k in timing if k not in run_folder.STAGES and k != "total"]
     rows = []
     for stage in order:
-        seconds, note = timing.get(stage), ""
+        seconds, note = timing.get(stage), STAGE_NOTES.get(stage, "")
         if stage == "report" and report_s is not None:
             seconds, note = report_s, "this page, up to its provenance section"
         elif seconds is None:
