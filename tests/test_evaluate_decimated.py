@@ -43,7 +43,7 @@ def test_every_cut_out_fix_is_compared_on_a_decimated_drive(decimated_run):
     from bins500_graph.evaluation.metrics import gnss_errors
     from bins500_graph.filter.forward import run_forward
     from bins500_graph.prefilter.stage import clean_imu
-    from bins500_graph.smoother import smooth
+    from bins500_graph.smoother import smooth, smooth_with_resolver
     from bins500_graph.smoother.initial import forward_initial
 
     rec, cfg, res = decimated_run
@@ -76,7 +76,18 @@ def test_every_cut_out_fix_is_compared_on_a_decimated_drive(decimated_run):
     assert np.all(to_keyframe <= 0.5 * imu.interval_s + MATCH_SLACK_S)
     assert np.mean(to_keyframe > max(1e-3, 0.5 * imu.recorded_interval_s + MATCH_SLACK_S)) > 0.5
 
-    err = gnss_errors(sm.trajectory, rec.gnss.loc[inside], rec.meta.installation.lever_imu_to_ant_b)["pos_h"]
-    t_err = err.index.to_numpy(float)
-    expected = [float(err.to_numpy()[(t_err > a) & (t_err <= b)].max()) for a, b in pattern]
-    np.testing.assert_allclose(details["smoothed"]["max_h_error_m"][:n], expected, rtol=1e-9, atol=1e-12)
+    def maxima(traj):
+        err = gnss_errors(traj, rec.gnss.loc[inside], rec.meta.installation.lever_imu_to_ant_b)["pos_h"]
+        t_err = err.index.to_numpy(float)
+        return [float(err.to_numpy()[(t_err > a) & (t_err <= b)].max()) for a, b in pattern]
+
+    # the protocol solves the masked graph from the aided smoother's solution (docs/evaluation.md): the same
+    # solve here, then every fix inside each window compared
+    _, resolver = smooth_with_resolver(rec, imu, forward_initial(run_forward(rec, cfg, factory, imu=imu)), cfg,
+                                       factory)
+    masked = resolver.solve(~inside).trajectory
+    assert np.array_equal(masked.index.to_numpy(float), t_kf)
+    np.testing.assert_allclose(details["smoothed"]["max_h_error_m"][:n], maxima(masked), rtol=1e-9, atol=1e-12)
+    # and the graph rebuilt from the masked forward run reaches the same minimum: measured 0.15 mm at most
+    # on these maxima of 1-2 m (the fixes' own noise is decimetres); 1 mm bound
+    np.testing.assert_allclose(details["smoothed"]["max_h_error_m"][:n], maxima(sm.trajectory), rtol=0, atol=1e-3)
