@@ -174,12 +174,14 @@ def levenberg_marquardt(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
     with progress.task("smoother iterations", total=max_iterations) as bar:
         return _iterate(graph, values, bar, max_iterations=max_iterations, lambda_initial=lambda_initial,
                         lambda_factor=lambda_factor, lambda_max=lambda_max, relative_error_tol=relative_error_tol,
-                        absolute_error_tol=absolute_error_tol, step_tol=step_tol, chain=chain)
+                        absolute_error_tol=absolute_error_tol, step_tol=step_tol, chain=chain,
+                        linearizer=linearizer)
 
 
 def _iterate(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, bar: progress.Task, *, max_iterations: int,
              lambda_initial: float, lambda_factor: float, lambda_max: float, relative_error_tol: float,
-             absolute_error_tol: float, step_tol: float, chain: tuple[int, int] | None) -> SolverResult:
+             absolute_error_tol: float, step_tol: float, chain: tuple[int, int] | None,
+             linearizer=None) -> SolverResult:
     """The iterations of :func:`levenberg_marquardt` (same parameters), advancing ``bar`` once each."""
     layout = KeyLayout.from_values(values)
     lin = GraphLinearizer(graph) if linearizer is None else linearizer
