@@ -52,7 +52,7 @@ def test_progress_bars_on_a_terminal_only(recording, tmp_path):
     code, text = _on_terminal(CLI + args + ["--out", str(tmp_path / "tty")])
     assert code == 0, text
     assert "outage protocol" in text and "\x1b[" in text  # a rich bar, with its ANSI codes
-    assert "forward filter" in text  # the patterns' forward runs show their own bar
+    assert "forward filter" in text  # the protocol's aided forward run shows its bar (patterns go on from its snapshots)
     piped = subprocess.run(CLI + args + ["--out", str(tmp_path / "pipe")], capture_output=True, text=True)
     assert piped.returncode == 0, piped.stderr
     assert "\x1b[" not in piped.stdout + piped.stderr and "outage protocol (RMS" in piped.stdout

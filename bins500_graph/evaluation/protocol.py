@@ -224,7 +224,10 @@ def _protocol_runs(rec, config, calibration, lengths, sm_inputs, smoothed: bool,
     t0 = time.perf_counter()
     fr = start_forward(rec, config, calibration, imu=imu)
     patterns = protocol_patterns(rec, fr.t_nav_start if t_nav_start_s is None else float(t_nav_start_s), lengths)
-    base, snaps = fr.run_aided([p.t_first_s for p in patterns if p.windows])
+    span = float(fr.model.t[-1] - fr.model.t[0])
+    with progress.task("forward filter [s]", total=span) as fbar:  # the aided run, in recording seconds
+        base, snaps = fr.run_aided([p.t_first_s for p in patterns if p.windows], bar=fbar)
+        fbar.advance(span - fbar.done)
     timing["forward_aided"] = time.perf_counter() - t0
     reference = reference_of(rec)[0]
     sm_base = resolver = None

@@ -189,7 +189,8 @@ class ForwardRun:
             del getattr(st.epochs, name)[snap["n_epochs"]:]
         ctx.gnss = self._masked_inputs(gnss_mask)
 
-    def run_aided(self, snapshot_times_s) -> tuple[ForwardResult, dict[float, dict | None]]:
+    def run_aided(self, snapshot_times_s,
+                  bar: progress.Task | None = None) -> tuple[ForwardResult, dict[float, dict | None]]:
         """Navigate the whole drive with every fix, stopping at each of ``snapshot_times_s`` [s] for a
         :meth:`snapshot` (None for a time at or before the first GNSS update: nothing to skip there).
 
@@ -200,9 +201,9 @@ class ForwardRun:
             if t_s <= self.t_updates_from:
                 snaps[t_s] = None
                 continue
-            self.navigate(until_s=t_s)
+            self.navigate(until_s=t_s, bar=bar)
             snaps[t_s] = self.snapshot()
-        self.navigate()
+        self.navigate(bar=bar)
         return self.finish(), snaps
 
     def run_pattern(self, snap: dict | None, gnss_mask: np.ndarray) -> ForwardResult:
@@ -243,7 +244,10 @@ def run_patterns(rec: Recording, config: Mapping[str, Any] | None, calibration: 
     aided run (:meth:`ForwardRun.run_aided`, :meth:`ForwardRun.run_pattern`); returns ``[aided, *patterns]``
     with the results of ``run(..., gnss_mask=mask)``."""
     fr = ForwardRun(rec, config, calibration, imu=imu)
-    base, snaps = fr.run_aided([t for _, t in patterns])
+    span = float(fr.model.t[-1] - fr.model.t[0])
+    with progress.task("forward filter [s]", total=span) as bar:  # the aided run, in recording seconds
+        base, snaps = fr.run_aided([t for _, t in patterns], bar=bar)
+        bar.advance(span - bar.done)
     out: dict[int, ForwardResult] = {}
     for j in sorted(range(len(patterns)), key=lambda j: -patterns[j][1]):
         out[j] = fr.run_pattern(snaps[float(patterns[j][1])], patterns[j][0])
