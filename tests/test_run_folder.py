@@ -155,6 +155,30 @@ def test_demo_summary_merges_the_calibration_run(tmp_path):
     assert data["calibration_run"]["timing_s"]["posterior"] == 2.0
 
 
+def test_calibration_gain_block_validates_and_states_the_reduction(tmp_path):
+    """calibration_gain from two evaluate summaries of one drive: the schema accepts it, the reduction is
+    1 - refined / factory per outage length, and a missing length gives None, not an error."""
+    from bins500_graph.cli.commands.demo import calibration_gain, demo_summary, gain_lines
+
+    factory = json.loads(run_folder.summary_text(_evaluate_summary()))
+    factory["forward"]["outage"] = {"30": 1.2, "60": 2.0, "120": None}
+    refined = json.loads(run_folder.summary_text(_evaluate_summary()))
+    refined["forward"]["outage"] = {"30": 0.9, "60": 1.0, "120": 3.0}
+    calibrate = json.loads(run_folder.summary_text(_calibrate_summary()))
+    merged = demo_summary(refined, calibrate, calib_dir=tmp_path / "calibrate", refined=tmp_path / "r.yaml",
+                          factory=tmp_path / "f.yaml", t_calibrate_s=20.0, t_evaluate_s=60.0)
+    merged["calibration_gain"] = gain = calibration_gain(factory, merged, calibrated_on=tmp_path / "cal.mcap",
+                                                         calibration=merged["calibration"])
+    data = run_folder.validate_summary(merged)
+    assert data["calibration_gain"]["reduction"] == {"30": pytest.approx(0.25), "60": pytest.approx(0.5), "120": None}
+    assert gain["refined_parameters"] == ["gyro_bias_x_dph"] and gain["recording"] == refined["recording"]
+    text = "\n".join(gain_lines(gain))
+    assert "-50%" in text and "cal.mcap" in text
+    bad = dict(merged, calibration_gain={"recording": "x", "factory": {"outage": {"60 s": 1.0}}, "refined": {"outage": {}}})
+    with pytest.raises(Bins500Error):
+        run_folder.validate_summary(bad)
+
+
 def test_forward_tables_and_covariance_round_trip(tmp_path):
     rng = np.random.default_rng(3)
     t = np.arange(5.0)

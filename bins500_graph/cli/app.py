@@ -360,7 +360,8 @@ def identify(
 
 @app.command()
 def demo(out: Path = typer.Option(Path("runs/demo"), "--out", help="Run folder of the demo.")):
-    """Simulate the demo drive if absent, then run the main job on it and print where the result is."""
+    """The calibration loop on two simulated drives of one unit (simulated once if absent): calibrate on the first,
+    evaluate the second with the factory and the refined file, write the report; print factory vs refined."""
     _run("demo", out=out)
 
 

@@ -250,6 +250,27 @@ def build_html(data: rd.RunData, *, started_s: float | None = None) -> str:
     t_nav = data.t_nav_start_s
     ref = s.get("reference") or data.reference_name
 
+    # ---------------------------------------------------------------- the calibration loop (bins500 demo)
+    gain = s.get("calibration_gain")
+    if gain:
+        parts = page.section("calibration-gain", "Calibration loop: factory against refined on the next drive")
+        grows, prows = tab.calibration_gain_rows(s)
+        rec = gain.get("recording") or {}
+        nav = rec.get("path", "?") if isinstance(rec, dict) else str(rec)
+        parts.append(f"<p>Calibrated on <code>{html.escape(str(gain.get('calibrated_on')))}</code>; this run "
+                     f"navigates <code>{html.escape(str(nav))}</code>, another drive of the same unit, with the "
+                     f"refined file, and once more with the factory file (forward filter, state set "
+                     f"{html.escape(str(gain.get('state_set')))}, same configuration, errors vs "
+                     f"{html.escape(str(gain.get('reference')))}). Change: refined / factory - 1.</p>")
+        parts.append(html_table(grows, [("metric", "metric (forward filter)"), ("factory", "factory file"),
+                                        ("refined", "refined file"), ("change_pct", "change [%]")], left=("metric",)))
+        parts.append(f"<p>{len(prows)} parameters refined (passed the observability gate on the calibration "
+                     "drive); error = value - truth (the simulated unit's true parameter).</p>")
+        parts.append(html_table(prows, [("parameter", "parameter [unit in name]"), ("factory", "factory"),
+                                        ("refined", "refined"), ("change", "refined - factory"), ("sd", "σ"),
+                                        ("truth", "truth"), ("factory_error", "factory error"),
+                                        ("refined_error", "refined error")], left=("parameter",)))
+
     # ---------------------------------------------------------------- overview
     parts = page.section("overview", "Summary")
     kpis = []

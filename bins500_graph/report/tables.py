@@ -125,3 +125,41 @@ def smoothed_residuals_by_kind(data: RunData) -> dict[str, np.ndarray]:
             v = res[c].to_numpy(float)
             out[kind] = np.concatenate([out.get(kind, np.zeros(0)), v[np.isfinite(v)]])
     return out
+
+
+def calibration_gain_rows(summary: dict) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
+    """The demo's factory-against-refined comparison on its second drive (``summary["calibration_gain"]``).
+
+    Returns (metric rows: ``metric``, ``factory``, ``refined``, ``change_pct`` = 100 (refined / factory - 1);
+    parameter rows of the refined (observable) parameters: ``parameter``, ``factory``, ``refined``, ``change``,
+    ``sd``, ``truth``, ``factory_error`` and ``refined_error`` (value minus truth), from ``summary["calibration"]``).
+    Both empty without a ``calibration_gain``.
+    """
+    gain = summary.get("calibration_gain")
+    if not gain:
+        return [], []
+    f, r = gain.get("factory") or {}, gain.get("refined") or {}
+
+    def change(a, b):
+        return 100.0 * (b / a - 1.0) if a and b is not None else None
+
+    rows = []
+    for key in sorted(set(f.get("outage") or {}) | set(r.get("outage") or {}), key=float):
+        a, b = (f.get("outage") or {}).get(key), (r.get("outage") or {}).get(key)
+        rows.append({"metric": f"{key} s outages: RMS of the max horizontal error [m]", "factory": a, "refined": b,
+                     "change_pct": change(a, b)})
+    for key, label in (("pos_rms_h_m", "GNSS-aided horizontal RMS [m]"), ("vel_rms_h_mps", "GNSS-aided velocity RMS [m/s]"),
+                       ("heading_rms_deg", "GNSS-aided heading RMS [deg]")):
+        if f.get(key) is not None or r.get(key) is not None:
+            rows.append({"metric": label, "factory": f.get(key), "refined": r.get(key),
+                         "change_pct": change(f.get(key), r.get(key))})
+    params = []
+    for name, e in (summary.get("calibration") or {}).items():
+        if not e or not e.get("observable"):
+            continue
+        truth = e.get("truth")
+        params.append({"parameter": name, "factory": e.get("factory"), "refined": e.get("refined"),
+                       "change": e["refined"] - e["factory"], "sd": e.get("sd"), "truth": truth,
+                       "factory_error": None if truth is None else e["factory"] - truth,
+                       "refined_error": None if truth is None else e["refined"] - truth})
+    return rows, params

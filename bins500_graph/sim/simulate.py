@@ -307,13 +307,20 @@ def _gm_history(duration_s: float, imu_rate: float, n_imu: int, gm_gyro: np.ndar
             "note": "Gauss-Markov bias of the IMU sample covering t_s (row 0: the start state)"}
 
 
-def demo_recording_path() -> Path:
-    """Where the cached demo drive lives: ``data/demo.mcap`` in a source checkout (git-ignored),
-    else ``~/.cache/bins500-graph/demo.mcap``; the folder is created when needed."""
+#: the demo's two drives of one unit (``unit_seed`` 0: the same true calibration): the calibration drive and
+#: the next drive it is meant to improve (another seed of the demo route: new manoeuvres, noise, GNSS errors)
+DEMO_DRIVES = {"calibration": {"file": "demo.mcap", "seed": 0},
+               "second": {"file": "demo-second.mcap", "seed": 1}}
+DEMO_UNIT_SEED = 0
+
+
+def demo_recording_path(drive: str = "calibration") -> Path:
+    """Where a cached demo drive lives: ``data/demo.mcap`` (``drive="second"``: ``data/demo-second.mcap``)
+    in a source checkout (git-ignored), else ``~/.cache/bins500-graph/``; the folder is created when needed."""
     repo_data = Path(__file__).resolve().parents[2] / "data"
     folder = repo_data if repo_data.is_dir() else Path.home() / ".cache" / "bins500-graph"
     folder.mkdir(parents=True, exist_ok=True)
-    return folder / "demo.mcap"
+    return folder / DEMO_DRIVES[drive]["file"]
 
 
 def _find_key(tree, key):
@@ -337,13 +344,20 @@ def _cached_version(path: Path) -> str | None:
         return None
 
 
-def ensure_demo_recording() -> Path:
-    """Simulate the demo drive (seed 0) and write it unless a current copy exists; return its path."""
+def ensure_demo_recording(drive: str = "calibration") -> Path:
+    """Simulate a demo drive and write it unless a current copy exists; return its path.
 
-    path = demo_recording_path()
+    ``drive``: ``"calibration"`` (seed 0, the drive ``bins500 demo`` calibrates on) or ``"second"`` (seed 1,
+    the same unit: ``unit_seed`` 0, the drive it navigates with the factory and the refined file); both
+    1800 s at 1 kHz (:data:`DEMO_DRIVES`).
+    """
+
+    if drive not in DEMO_DRIVES:
+        raise Bins500Error(f"unknown demo drive {drive!r} (available: {', '.join(DEMO_DRIVES)})")
+    path = demo_recording_path(drive)
     if path.exists() and _cached_version(path) == GENERATOR_VERSION:
         return path
-    log.info("simulating the demo drive into %s", path)
-    rec = simulate("demo", seed=0)
+    log.info("simulating the demo %s drive into %s", drive, path)
+    rec = simulate("demo", seed=DEMO_DRIVES[drive]["seed"], unit_seed=DEMO_UNIT_SEED)
     write_recording(path, rec, overwrite=True)
     return path
