@@ -22,6 +22,8 @@ ORDER = ["read", "prefilter", "strapdown", "pipeline", "forward", "demo", "smoot
          "long", "sweep", "identify", "identify_mc", "identify_sweep", "pyins", "kfgins", "real_rtklib", "onav",
          "injection"]
 ORDER.insert(ORDER.index("demo") + 1, "pole")  # both error models at 89.5 deg (bench_pole.py)
+ORDER.insert(ORDER.index("calibrate") + 1, "calibration_loop")  # the demo's loop at 1 kHz (bench_calibration_loop.py)
+ORDER.append("crossdrive")  # the n380 pair, calibrate on one and replay the other (bench_crossdrive.py)
 MARK = "<!-- bench:{} -->"
 #: headings of sections written before the markers existed (docs/benchmarks.md of 2026-12-17)
 _LEGACY_HEADINGS = {"Reading a recording": "read", "Prefilter benchmark": "prefilter", "Strapdown: accuracy": "strapdown",
