@@ -307,16 +307,19 @@ def _gm_history(duration_s: float, imu_rate: float, n_imu: int, gm_gyro: np.ndar
             "note": "Gauss-Markov bias of the IMU sample covering t_s (row 0: the start state)"}
 
 
-#: the demo's two drives of one unit (``unit_seed`` 0: the same true calibration): the calibration drive and
-#: the next drive it is meant to improve (another seed of the demo route: new manoeuvres, noise, GNSS errors)
-DEMO_DRIVES = {"calibration": {"file": "demo.mcap", "seed": 0},
-               "second": {"file": "demo-second.mcap", "seed": 1}}
+#: the demo's two drives of one unit (``unit_seed`` 0: the same true calibration): the demo drive (the
+#: route ``bins500 demo`` navigates) and a calibration drive before it (a figure-8 at 10 Hz GNSS, the
+#: manoeuvre a unit is calibrated on)
+DEMO_DRIVES = {"demo": {"file": "demo.mcap", "profile": "demo", "seed": 0},
+               "calibration": {"file": "demo-calibration.mcap", "profile": "figure8", "seed": 7,
+                               "duration_s": 1200.0, "gnss_rate_hz": 10.0}}
 DEMO_UNIT_SEED = 0
 
 
-def demo_recording_path(drive: str = "calibration") -> Path:
-    """Where a cached demo drive lives: ``data/demo.mcap`` (``drive="second"``: ``data/demo-second.mcap``)
-    in a source checkout (git-ignored), else ``~/.cache/bins500-graph/``; the folder is created when needed."""
+def demo_recording_path(drive: str = "demo") -> Path:
+    """Where a cached demo drive lives: ``data/demo.mcap`` (``drive="calibration"``:
+    ``data/demo-calibration.mcap``) in a source checkout (git-ignored), else ``~/.cache/bins500-graph/``;
+    the folder is created when needed."""
     repo_data = Path(__file__).resolve().parents[2] / "data"
     folder = repo_data if repo_data.is_dir() else Path.home() / ".cache" / "bins500-graph"
     folder.mkdir(parents=True, exist_ok=True)
@@ -344,12 +347,12 @@ def _cached_version(path: Path) -> str | None:
         return None
 
 
-def ensure_demo_recording(drive: str = "calibration") -> Path:
+def ensure_demo_recording(drive: str = "demo") -> Path:
     """Simulate a demo drive and write it unless a current copy exists; return its path.
 
-    ``drive``: ``"calibration"`` (seed 0, the drive ``bins500 demo`` calibrates on) or ``"second"`` (seed 1,
-    the same unit: ``unit_seed`` 0, the drive it navigates with the factory and the refined file); both
-    1800 s at 1 kHz (:data:`DEMO_DRIVES`).
+    ``drive``: ``"demo"`` (the demo route, seed 0, 1800 s) or ``"calibration"`` (the same unit,
+    ``unit_seed`` 0: a 1200 s figure-8 with 10 Hz GNSS, seed 7, the drive ``bins500 demo`` calibrates on);
+    both at 1 kHz (:data:`DEMO_DRIVES`).
     """
 
     if drive not in DEMO_DRIVES:
@@ -357,7 +360,8 @@ def ensure_demo_recording(drive: str = "calibration") -> Path:
     path = demo_recording_path(drive)
     if path.exists() and _cached_version(path) == GENERATOR_VERSION:
         return path
-    log.info("simulating the demo %s drive into %s", drive, path)
-    rec = simulate("demo", seed=DEMO_DRIVES[drive]["seed"], unit_seed=DEMO_UNIT_SEED)
+    log.info("simulating the %s drive of the demo unit into %s", drive, path)
+    spec = {k: v for k, v in DEMO_DRIVES[drive].items() if k != "file"}
+    rec = simulate(spec.pop("profile"), unit_seed=DEMO_UNIT_SEED, **spec)
     write_recording(path, rec, overwrite=True)
     return path

@@ -1,31 +1,37 @@
 """``bins500 demo``: the calibration loop on two simulated drives of one unit, and its report.
 
 The job (``make demo``), on two cached drives of the same simulated unit
-(:func:`bins500_graph.sim.simulate.ensure_demo_recording`: ``data/demo.mcap``, the calibration drive, seed 0,
-and ``data/demo-second.mcap``, the next drive, seed 1; both 30 min at 1 kHz with the same true calibration,
-``unit_seed`` 0; simulated once and reused):
+(:func:`bins500_graph.sim.simulate.ensure_demo_recording`, both at 1 kHz with the same true calibration,
+``unit_seed`` 0; simulated once and reused): ``data/demo-calibration.mcap``, a 20 min figure-8 with 10 Hz
+GNSS (the calibration drive), and ``data/demo.mcap``, the 30 min demo route (the next drive):
 
-1. ``bins500 info`` of both recordings (``RUN/info.json``: the second drive's, the one the run folder
+1. ``bins500 info`` of both recordings (``RUN/info.json``: the demo drive's, the one the run folder
    evaluates);
 2. the calibration drive's factory-calibration snapshot is written to ``RUN/factory_calibration.yaml`` and
    ``bins500 calibrate`` refines it on that drive: ``RUN/refined_calibration.yaml`` and the calibration run
    folder ``RUN/calibrate/`` (``--force``: the demo overwrites its own outputs, so re-runs are safe);
-3. ``bins500 evaluate`` of the **second** drive with the factory file, forward only (30/60/120 s outages,
+3. ``bins500 evaluate`` of the demo drive with the factory file, forward only (30/60/120 s outages,
    period 3x): ``RUN/factory/``;
-4. ``bins500 evaluate`` of the second drive with the **refined** file, forward and smoothed: the run folder
+4. ``bins500 evaluate`` of the demo drive with the **refined** file, forward and smoothed: the run folder
    ``RUN/`` itself; the calibration block of step 2 is copied into ``RUN/summary.json``
    (``calibration``, with ``calibration_run`` naming where it came from and the wall time of each step in
-   ``demo_timing_s``), and ``calibration_gain`` holds the second drive's forward metrics with both files
+   ``demo_timing_s``), and ``calibration_gain`` holds the demo drive's forward metrics with both files
    (:func:`calibration_gain`);
 5. ``bins500 report RUN/``: ``RUN/report.html`` (opening with the factory-against-refined comparison) and
    ``RUN/trajectory.mcap`` (its time recorded in ``timing_s.report``).
 
-Both evaluations of the second drive run the same outage protocol
-(:func:`bins500_graph.evaluation.protocol.evaluate`) with the same configuration; only the calibration file
-differs, so the difference is what the refined file buys on a drive it was not estimated on.  The factory
-run is forward only (the smoother's half of the protocol costs more than all forward runs together and the
-gain is a forward-filter figure).  A short human summary (factory against refined, the outage table
-forward/smoothed, the refined calibration parameters) is printed.
+Both evaluations of the demo drive run the same outage protocol
+(:func:`bins500_graph.evaluation.protocol.evaluate`) with the same configuration,
+``RUN/navigation_config.yaml`` (:data:`NAVIGATION_CONFIG`): the 15-state filter (navigation errors and
+sensor biases, no scale-factor or misalignment states: a real-time filter, so what a calibration file gets
+wrong stays wrong unless the file is refined), told the file's sigmas (``use_calibration_sd``: the refined
+file's are the posterior sds of the calibration drive).  Only the calibration file differs, so the
+difference is what the refined file buys on a drive it was not estimated on.  (The default 27-state filter
+estimates the scale factors and misalignments online from the drive's own GNSS; it gains about 1 % from the
+refined file: docs/benchmarks.md, bench:demo.)  The factory run is forward only (the smoother's half of the
+protocol costs more than all forward runs together, and the gain is a forward-filter figure).  A short
+human summary (factory against refined, the outage table forward/smoothed, the refined calibration
+parameters) is printed.
 """
 
 from __future__ import annotations
@@ -35,13 +41,18 @@ import logging
 import time
 from pathlib import Path
 
+import yaml
+
 from bins500_graph.io import run_folder
+from bins500_graph.base.files import atomic_write_text
 from bins500_graph.calibration.file import calibration_from_dict, save_calibration
 from bins500_graph.cli.commands import calibrate as calibrate_command, evaluate as evaluate_command, info as info_command
 from bins500_graph.io.mcap import read_info, read_recording
 from bins500_graph.sim.simulate import ensure_demo_recording
 
 GAIN_KEYS = ("pos_rms_h_m", "vel_rms_h_mps", "heading_rms_deg")
+#: the configuration both evaluations of the demo drive run with (written to RUN/navigation_config.yaml)
+NAVIGATION_CONFIG = {"filter": {"state_set": "nav15", "prior": {"use_calibration_sd": True}}}
 
 log = logging.getLogger(__name__)
 
@@ -82,7 +93,7 @@ def demo_summary(evaluate: dict, calibrate: dict, *, calib_dir: Path, refined: P
 
 def calibration_gain(factory: dict, refined: dict, *, calibrated_on: Path | str,
                      calibration: dict | None = None) -> dict:
-    """The summary's ``calibration_gain``: the second drive's forward metrics with the factory and with the
+    """The summary's ``calibration_gain``: the navigated drive's forward metrics with the factory and with the
     refined file.
 
     ``factory``, ``refined``: the ``summary.json`` of the two evaluate runs of the same recording.  Returns
@@ -143,8 +154,8 @@ def run(out: Path, *, drives: tuple[Path, Path] | None = None, smoother: bool = 
     """Run the demo job into ``out`` (created; the demo's own earlier outputs are overwritten); returns the
     summary.
 
-    ``drives``: (calibration drive, second drive) recordings of one unit instead of the cached demo drives
-    (tests run the loop at reduced size); ``smoother=False`` leaves the smoothed half of the second drive's
+    ``drives``: (calibration drive, navigated drive) recordings of one unit instead of the cached demo drives
+    (tests run the loop at reduced size); ``smoother=False`` leaves the smoothed half of the navigated drive's
     protocol out, ``report=False`` the report.
     """
 
@@ -152,20 +163,24 @@ def run(out: Path, *, drives: tuple[Path, Path] | None = None, smoother: bool = 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     if drives is None:
-        drives = (ensure_demo_recording("calibration"), ensure_demo_recording("second"))
+        drives = (ensure_demo_recording("calibration"), ensure_demo_recording("demo"))
     cal_path, nav_path = (Path(p) for p in drives)
-    print(f"demo recordings: calibration drive {cal_path}, second drive {nav_path}")
+    print(f"demo recordings: calibration drive {cal_path}, navigated drive {nav_path} (the same unit)")
     info_command.run(recording=cal_path, json_out=False)
     info_command.run(recording=nav_path, json_out=False)
     run_folder.save_recording_info(out, read_info(nav_path))
 
-    # the factory calibration the unit shipped with (the calibration drive's snapshot; the second drive's
+    # the factory calibration the unit shipped with (the calibration drive's snapshot; the navigated drive's
     # is the same unit's file, written beside it for its factory evaluation)
     factory_path = out / "factory_calibration.yaml"
     _write_factory(read_recording(cal_path).meta, factory_path, cal_path.name)
     nav_factory_path = out / "factory" / "factory_calibration.yaml"
     nav_factory_path.parent.mkdir(parents=True, exist_ok=True)
     _write_factory(read_recording(nav_path).meta, nav_factory_path, nav_path.name)
+
+    nav_config = out / "navigation_config.yaml"
+    atomic_write_text(nav_config, "# bins500 demo: the filter both evaluations of the navigated drive run with\n"
+                      + yaml.safe_dump(NAVIGATION_CONFIG, sort_keys=False))
 
     print(f"\n== calibrate on {cal_path.name} ==")
     refined_path = out / "refined_calibration.yaml"
@@ -178,14 +193,14 @@ def run(out: Path, *, drives: tuple[Path, Path] | None = None, smoother: bool = 
 
     print(f"\n== evaluate {nav_path.name} with the factory file (forward, 30/60/120 s outages) ==")
     t0 = time.perf_counter()
-    factory_summary = evaluate_command.run(recording=nav_path, calib=nav_factory_path, config=None, model="phi",
+    factory_summary = evaluate_command.run(recording=nav_path, calib=nav_factory_path, config=nav_config, model="phi",
                                            outage=None, period=None, out=out / "factory", json_out=False,
                                            smoother=False, quiet=True)
     t_factory = time.perf_counter() - t0
     print(f"\n== evaluate {nav_path.name} with the refined file (forward{' and smoothed' if smoother else ''}, "
           "30/60/120 s outages) ==")
     t0 = time.perf_counter()
-    evaluate_command.run(recording=nav_path, calib=refined_path, config=None, model="phi", outage=None,
+    evaluate_command.run(recording=nav_path, calib=refined_path, config=nav_config, model="phi", outage=None,
                          period=None, out=out, json_out=False, smoother=smoother, quiet=True)
     t_evaluate = time.perf_counter() - t0
     summary = demo_summary(run_folder.read_summary(out), cal_summary, calib_dir=calib_dir, refined=refined_path,
