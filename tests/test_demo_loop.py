@@ -6,7 +6,7 @@ of 1 kHz and with a demo-route seed the demo does not use: the demo job calibrat
 the second with the factory and with the refined file, and its summary's ``calibration_gain`` must show the
 refined file navigating the second drive better.  The acceptance figure of the issue (60 s forward outage
 metric at least 30 % lower with the refined file) is measured here on the reduced drives; the 1 kHz demo's
-figures are in docs/benchmarks.md (bench:demo).
+figures are in docs/benchmarks.md (bench:calibration_loop).
 """
 
 from __future__ import annotations
