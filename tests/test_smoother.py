@@ -7,7 +7,7 @@ import pandas as pd
 import pytest
 import scipy.sparse as sp
 
-gtsam = pytest.importorskip("gtsam")
+import gtsam  # a core dependency: a broken install fails here, never skips
 
 from bins500_graph.calibration.file import calibration_from_dict  # noqa: E402
 from bins500_graph.base.errors import Bins500Error  # noqa: E402
@@ -22,9 +22,11 @@ from bins500_graph.smoother.result import attitude_sd  # noqa: E402
 from bins500_graph.base.units import RPS_TO_DPH  # noqa: E402
 
 IMU_RATE_HZ = 100.0  # tests run at 100 Hz to stay fast
-ATOL_IDEAL_POS_M = 1e-3
+# ideal straight drive from a perturbed truth, measured 2026-12-18: position 0.074 mm, attitude 1.0e-7 rad,
+# gyro bias 1.2e-6 deg/h, final/initial graph error 3e-13
+ATOL_IDEAL_POS_M = 7.5e-4
 ATOL_IDEAL_ATT_RAD = 1e-6
-ATOL_IDEAL_GYRO_BIAS_DPH = 1e-3
+ATOL_IDEAL_GYRO_BIAS_DPH = 1.5e-5
 HORIZONTAL_GYRO_BIAS_TOL_DPH = 0.02  # the acceptance target of the straight drive
 
 
@@ -127,7 +129,7 @@ def test_ideal_drive_recovers_truth_and_solver_iterated(ideal_straight):
     log = res.solver_log
     assert res.info["solver"]["ok"]
     assert res.info["solver"]["iterations"] >= 2
-    assert log["error"].iloc[-1] < 1e-6 * log["error"].iloc[0]
+    assert log["error"].iloc[-1] < 1e-10 * log["error"].iloc[0]
     tr = _truth_at(rec, res.trajectory.index.to_numpy())
     ned = lla_to_ned(res.trajectory["lat"].to_numpy(), res.trajectory["lon"].to_numpy(),
                      res.trajectory["h"].to_numpy(), tr["lat"].iloc[0], tr["lon"].iloc[0], tr["h"].iloc[0])
@@ -281,17 +283,31 @@ def test_straight_drive_horizontal_gyro_bias(noisy_straight):
 
 
 def test_straight_drive_consistency(noisy_straight):
+    """z-scores of the attitude and of the six biases against the truth, both RMS and spread two-sided.
+
+    Over one drive each component's error is nearly constant (std of z over time 0.02-0.7, measured), so
+    the nine components are about nine draws, not thousands: for a consistent smoother the pooled RMS(z)
+    is about sqrt(chi2(9) / 9) (95 %: 0.52 .. 1.45) and the median |z| about 0.674 (N(0, 1)); the bands
+    below are those widened a little (measured with seed 3: RMS 1.10, median 0.86).  Sigmas 3x too small
+    or 3x too large fail both."""
     rec, fac, res = noisy_straight
     t = res.trajectory.index.to_numpy()
     tr = _truth_at(rec, t)
+    zs = []
     for c in ("roll", "pitch", "heading"):
         z = wrap_angle(res.trajectory[c].to_numpy() - tr[c].to_numpy()) / res.trajectory[f"sd_{c}"].to_numpy()
-        assert np.sqrt(np.mean(z ** 2)) < 3.0, c
+        zs.append(z[t > 600.0])
+    tb = res.bias.index.to_numpy()
+    truth = _true_residual_bias(rec, fac, tb)
+    for triad in ("gyro", "accel"):
+        est = res.bias[[f"{triad}_bias_{a}" for a in "xyz"]].to_numpy()
+        sd = res.bias[[f"sd_{triad}_bias_{a}" for a in "xyz"]].to_numpy()
+        zs.extend(((est - truth[triad]) / sd)[tb > 600.0].T)
+    pooled = np.concatenate(zs)
+    rms_z, med_z = float(np.sqrt(np.mean(pooled ** 2))), float(np.median(np.abs(pooled)))
+    assert 0.5 < rms_z < 1.6, (rms_z, [float(np.sqrt(np.mean(z ** 2))) for z in zs])
+    assert 0.674 / 2.2 < med_z < 0.674 * 2.0, med_z
     # GNSS whitened residuals close to unit variance away from outliers
     r = res.residuals["gnss_velocity"]
-    assert 0.5 < np.median(r ** 2) / 0.455 < 2.0  # median of chi-square(1) = 0.455
-    acc_truth = _true_residual_bias(rec, fac, res.bias.index.to_numpy())["accel"]
-    acc = res.bias[["accel_bias_x", "accel_bias_y", "accel_bias_z"]].to_numpy()
-    acc_sd = res.bias[["sd_accel_bias_x", "sd_accel_bias_y", "sd_accel_bias_z"]].to_numpy()
-    assert np.median(np.abs(acc - acc_truth) / acc_sd) < 3.0
+    assert 0.5 < np.median(r ** 2) / 0.455 < 2.0  # median of chi-square(1) = 0.455 (measured 1.04)
     assert res.info["timing"]["solve_s"] > 0

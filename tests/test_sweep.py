@@ -19,6 +19,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from bins500_graph.config import load_config
 from bins500_graph.base.errors import Bins500Error
 
 OUTAGE = {"length_s": 30, "period_s": 90}
@@ -146,10 +147,25 @@ def test_local_sweep_tables_failed_variant_and_files(local_run, matrix):
         traj = pd.read_parquet(out / "variants" / key / "forward_trajectory.parquet")
         assert {"lat", "lon", "vel_n", "vel_e"} <= set(traj.columns)
         row = json.loads((out / "variants" / f"{key}.json").read_text())
-        assert row["status"] == "ok" and row["config"]["filter"]["state_set"] == "scale_misalign27"
+        assert row["status"] == "ok" and row["config"]["filter"]["state_set"] == load_config(None)["filter"]["state_set"]
     page = (out / "report.html").read_text()
     assert 'id="fig-mistuning"' in page and "data:image/png;base64," in page
     assert "Best variant per metric" in page and "http://" not in page and "https://" not in page
+    assert 'data-figures-failed="0"' in page and "could not be drawn" not in page  # every figure was drawn
+
+
+def test_sweep_report_states_a_figure_that_raised(local_run, monkeypatch):
+    from bins500_graph.report import sweep_report
+    from bins500_graph.sweep.analysis import best_variants
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("deliberately broken")
+
+    monkeypatch.setattr(sweep_report, "plot_cost_by_variant", broken)
+    table = local_run.table
+    page = sweep_report.build_sweep_html(table, best_variants(table))
+    assert 'data-figures-failed="1"' in page
+    assert "1 figure(s) could not be drawn: cost (RuntimeError: deliberately broken)" in page
 
 
 def test_cached_prefilter_equals_uncached_pipeline(local_run, drive):
@@ -226,7 +242,7 @@ def test_rerun_skips_done_and_recomputes_missing(local_run, matrix):
 # Dask on loopback
 
 def test_dask_cluster_metrics_equal_local(local_run, matrix):
-    distributed = pytest.importorskip("distributed")
+    import distributed  # dask[distributed] is a core dependency: fail, never skip
     from bins500_graph.sweep import run_sweep
 
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",

@@ -323,6 +323,7 @@ class FilterSettings:
     nhc: NhcSettings
     odometer: OdometerSettings
     standstill: StandstillSettings
+    tune: str = "none"  # "auto": noise identified from the drive's standstills before the run (the commands do it)
 
     @classmethod
     def from_config(cls, config: Mapping[str, Any] | None) -> "FilterSettings":
@@ -337,6 +338,6 @@ class FilterSettings:
                    prior=PriorSettings.from_section(f["prior"]),
                    init_truth=InitTruthSettings.from_section(f["init_truth"]),
                    gnss=GnssSettings.from_section(f["gnss"]), robust=RobustSettings.from_section(f["robust"]),
-                   strapdown_method=StrapdownSettings.from_config(config).method,
+                   strapdown_method=StrapdownSettings.from_config(config).method, tune=str(f["tune"]),
                    nhc=NhcSettings.from_section(f["nhc"]), odometer=OdometerSettings.from_section(f["odometer"]),
                    standstill=StandstillSettings.from_section(f["standstill"]))

@@ -254,6 +254,15 @@ class LandAiding:
         self._still_prev[j] = t_s
         return used
 
+    # ---- the protocol's snapshots (filter.driver.ForwardRun)
+    def mutable(self) -> tuple:
+        """What the updates change (counts, used standstills, distance travelled, last epoch times)."""
+        return self.counts, self.used_segments, self.distance_m, self._t_prev, self._still_prev
+
+    def restore(self, values: tuple) -> None:
+        """Return to :meth:`mutable`'s ``values``."""
+        self.counts, self.used_segments, self.distance_m, self._t_prev, self._still_prev = values
+
     # ---- what the run reports
     def used_standstills(self) -> np.ndarray:
         """(k, 2) [s]: the standstill segments that gave an accepted zero-velocity update."""

@@ -143,6 +143,12 @@ class _Page:
         self.sections: list[tuple[str, str, list[str]]] = []
         self.n_figures = 0
         self.render_s: dict[str, float] = {}
+        self.failed: dict[str, str] = {}  # figure (or its data) -> "ExceptionType: message"; never silent
+
+    def fail(self, name: str, exc: BaseException) -> None:
+        """Record that figure ``name`` (or the data it draws) raised: the page and the caller are told."""
+        log.error("report: figure %s failed", name, exc_info=exc)
+        self.failed[name] = " ".join(f"{type(exc).__name__}: {exc}".split())
 
     def section(self, anchor: str, title: str) -> list[str]:
         parts: list[str] = []
@@ -159,18 +165,21 @@ class _Page:
         try:
             draw(fig)
         except Exception as exc:  # noqa: BLE001 - one broken plot must not lose the whole report
-            log.exception("report: figure %s failed", name)
+            self.fail(name, exc)
             from bins500_graph.report.figures import placeholder
 
             fig = new_figure(size[0], 2.0)
-            placeholder(fig.add_subplot(1, 1, 1), name, f"could not be drawn: {type(exc).__name__}: {exc}")
+            placeholder(fig.add_subplot(1, 1, 1), name, f"could not be drawn: {self.failed[name]}")
         fit_margins(fig)
         png = figure_png(fig)
         self.render_s[name] = time.perf_counter() - t0
         self.n_figures += 1
         uri = "data:image/png;base64," + base64.b64encode(png).decode("ascii")
         note = "" if available else ' <span class="na">(not in this run)</span>'
-        parts.append(f'<figure id="fig-{name}"><img alt="{html.escape(name)}" src="{uri}">'
+        if name in self.failed:
+            note = f' <span class="no">(could not be drawn: {html.escape(self.failed[name])})</span>'
+        mark = ' class="failed"' if name in self.failed else ""
+        parts.append(f'<figure id="fig-{name}"{mark}><img alt="{html.escape(name)}" src="{uri}">'
                      f"<figcaption>Figure {self.n_figures}. {caption}{note}</figcaption></figure>")
 
 
@@ -201,6 +210,14 @@ def _calibration_file_text(value) -> str:
     return str(value)
 
 
+# the outage protocol's parts (evaluation.protocol.evaluate, docs/evaluation.md)
+STAGE_NOTES = {"forward_aided": "GNSS-aided forward run, with the patterns' snapshots",
+               "smoother_aided": "GNSS-aided smoother run",
+               "forward_patterns": "masked forward runs from their snapshots, summed over the worker processes",
+               "smoother_patterns": "masked smoother solves, summed over the worker processes",
+               "patterns_wall": "wall time of all masked runs (worker processes in parallel)"}
+
+
 def stage_timing_rows(timing_s: dict[str, Any] | None, report_s: float | None = None) -> list[dict[str, Any]]:
     """Rows ``{stage, seconds, note}`` of the stage-timing table: the run's ``timing_s`` in pipeline order
     (:data:`bins500_graph.io.run_folder.STAGES`, then the command's own stages, then ``total``), the
@@ -209,7 +226,7 @@ def stage_timing_rows(timing_s: dict[str, Any] | None, report_s: float | None = 
     order = list(run_folder.STAGES) + [k for k in timing if k not in run_folder.STAGES and k != "total"]
     rows = []
     for stage in order:
-        seconds, note = timing.get(stage), ""
+        seconds, note = timing.get(stage), STAGE_NOTES.get(stage, "")
         if stage == "report" and report_s is not None:
             seconds, note = report_s, "this page, up to its provenance section"
         elif seconds is None:
@@ -220,10 +237,18 @@ def stage_timing_rows(timing_s: dict[str, Any] | None, report_s: float | None = 
 
 
 def build_html(data: rd.RunData, *, started_s: float | None = None) -> str:
-    """The whole report page of one run (see the module docstring).
+    """The whole report page of one run (see the module docstring); :func:`build_page` without the failures."""
+    return build_page(data, started_s=started_s)[0]
+
+
+def build_page(data: rd.RunData, *, started_s: float | None = None) -> tuple[str, dict[str, str]]:
+    """The whole report page of one run and the figures that could not be drawn.
 
     ``started_s``: ``time.perf_counter()`` when the report began (loading the run folder included);
     default the call of this function.  The provenance section states the report's time from it.
+
+    Returns ``(html, failed)``: ``failed`` maps each figure that raised (drawn as a placeholder that says so,
+    listed at the top of the page and counted in ``<body data-figures-failed>``) to the error.
     """
     from bins500_graph.report import figures as fg
 
@@ -250,8 +275,29 @@ def build_html(data: rd.RunData, *, started_s: float | None = None) -> str:
     t_nav = data.t_nav_start_s
     ref = s.get("reference") or data.reference_name
 
+    # ---------------------------------------------------------------- the calibration loop (bins500 demo)
+    gain = s.get("calibration_gain")
+    if gain:
+        parts = page.section("calibration-gain", "Calibration loop: factory against refined on the next drive")
+        grows, prows = tab.calibration_gain_rows(s)
+        rec = gain.get("recording") or {}
+        nav = rec.get("path", "?") if isinstance(rec, dict) else str(rec)
+        parts.append(f"<p>Calibrated on <code>{html.escape(str(gain.get('calibrated_on')))}</code>; this run "
+                     f"navigates <code>{html.escape(str(nav))}</code>, another drive of the same unit, with the "
+                     f"refined file, and once more with the factory file (forward filter, state set "
+                     f"{html.escape(str(gain.get('state_set')))}, same configuration, errors vs "
+                     f"{html.escape(str(gain.get('reference')))}). Change: refined / factory - 1.</p>")
+        parts.append(html_table(grows, [("metric", "metric (forward filter)"), ("factory", "factory file"),
+                                        ("refined", "refined file"), ("change_pct", "change [%]")], left=("metric",)))
+        parts.append(f"<p>{len(prows)} parameters refined (passed the observability gate on the calibration "
+                     "drive); error = value - truth (the simulated unit's true parameter).</p>")
+        parts.append(html_table(prows, [("parameter", "parameter [unit in name]"), ("factory", "factory"),
+                                        ("refined", "refined"), ("change", "refined - factory"), ("sd", "σ"),
+                                        ("truth", "truth"), ("factory_error", "factory error"),
+                                        ("refined_error", "refined error")], left=("parameter",)))
+
     # ---------------------------------------------------------------- overview
-    parts = page.section("overview", "Summary")
+    parts = overview = page.section("overview", "Summary")
     kpis = []
     for label, block in (("forward", s.get("forward")), ("smoothed", s.get("smoothed"))):
         block = block or {}
@@ -307,8 +353,8 @@ def build_html(data: rd.RunData, *, started_s: float | None = None) -> str:
     segment = None
     try:
         segment = sens.raw_and_prefiltered(data)
-    except Exception:  # noqa: BLE001
-        log.exception("report: raw-versus-prefiltered segment failed")
+    except Exception as exc:  # noqa: BLE001
+        page.fail("raw_prefiltered", exc)
     page.figure(parts, "raw_prefiltered", (11.5, 6.5), lambda fig: fg.plot_raw_vs_prefiltered(fig, segment),
                 "Raw sensor output (grey) against the robust prefilter's output with the calibration applied "
                 "(paper figs. 8-9): overview around the sharpest turn after alignment (raw as min-max envelope) "
@@ -333,8 +379,8 @@ def build_html(data: rd.RunData, *, started_s: float | None = None) -> str:
     drift = None
     try:
         drift = sens.alignment_drift(data)
-    except Exception:  # noqa: BLE001
-        log.exception("report: alignment drift failed")
+    except Exception as exc:  # noqa: BLE001
+        page.fail("alignment_drift", exc)
     if drift is not None and len(drift):
         a, b = drift.index[0] - 5.0, drift.index[-1] + 5.0
         f_al = _sensor_frame(se, "gyro")
@@ -410,10 +456,14 @@ def build_html(data: rd.RunData, *, started_s: float | None = None) -> str:
     source, crows = tab.calibration_rows(data)
     if source == "calibrate":
         parts.append("<p>Refined calibration of this run with its observability verdict.</p>")
-        parts.append(html_table(crows, [("parameter", "parameter [unit in name]"), ("factory", "factory"),
-                                        ("refined", "refined"), ("sd", "σ"), ("truth", "truth"),
-                                        ("observable", "observable"), ("reason", "reason")],
-                                left=("parameter", "reason")))
+        cols = [("parameter", "parameter [unit in name]"), ("factory", "factory"), ("refined", "refined"),
+                ("sd", "σ"), ("truth", "truth"), ("observable", "observable"), ("reason", "reason")]
+        if any(r.get("predicted_sd") is not None for r in crows):
+            # calibrate --plan: the planner's prediction beside the achieved posterior (docs/calibration-planning.md)
+            parts.append("<p>Predicted (bins500 plan of this route) against achieved posterior σ.</p>")
+            cols[4:4] = [("posterior_sd", "achieved posterior σ"), ("predicted_sd", "predicted σ (plan)"),
+                         ("predicted_observable", "predicted observable")]
+        parts.append(html_table(crows, cols, left=("parameter", "reason")))
     else:
         parts.append('<p class="na">Calibration table (factory, refined, σ, observability verdict): not in this run '
                      "(bins500 calibrate writes it). Shown instead: the forward filter's final residual sensor-error "
@@ -477,6 +527,9 @@ def build_html(data: rd.RunData, *, started_s: float | None = None) -> str:
                      + html.escape(yaml.safe_dump(cfg, sort_keys=False)) + "</pre></details>")
     else:
         parts.append('<p class="na">The run folder records no configuration (package defaults were used).</p>')
+    if page.failed:
+        overview.insert(0, f'<p class="no">{len(page.failed)} figure(s) could not be drawn: '
+                        + html.escape("; ".join(f"{k} ({v})" for k, v in page.failed.items())) + "</p>")
     total = time.perf_counter() - t_start
     log.info("report: %d figures in %.1f s (%s)", page.n_figures, total,
              ", ".join(f"{k} {v:.2f}" for k, v in page.render_s.items()))
@@ -488,6 +541,7 @@ def build_html(data: rd.RunData, *, started_s: float | None = None) -> str:
                 f"{page.n_figures} figures · bins500-graph {__version__}")
     return ("<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\">"
             f"<meta name=\"viewport\" content=\"width=device-width, initial-scale=1\"><title>{html.escape(title)}</title>"
-            f"<style>{CSS}</style></head><body data-images-ok=\"pending\" data-figures=\"{page.n_figures}\">"
+            f"<style>{CSS}</style></head><body data-images-ok=\"pending\" data-figures=\"{page.n_figures}\" "
+            f"data-figures-failed=\"{len(page.failed)}\">"
             f"<header><h1>{html.escape(title)}</h1><div class=\"sub\">{subtitle}</div></header>"
-            f"<main><nav>{nav}</nav>{body}</main><script>{SCRIPT}</script></body></html>\n")
+            f"<main><nav>{nav}</nav>{body}</main><script>{SCRIPT}</script></body></html>\n"), dict(page.failed)

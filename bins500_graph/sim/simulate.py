@@ -9,8 +9,10 @@ every injected error is recorded in ``meta.true_sensor_errors``:
 ``residual``
     The residual part alone (what a post-drive calibration should find relative to the factory file).
 ``noise``
-    Gauss-Markov sigma, correlation time, drift ``1/tau`` and diffusion ``2 sigma^2 / tau``; ARW, VRW;
-    quanta.
+    The unit's realised noise (drawn per ``unit_seed`` around the preset's datasheet figures, see
+    :mod:`bins500_graph.sim.sensors`): ARW, VRW, Gauss-Markov sigma, correlation time, drift ``1/tau``
+    and diffusion ``2 sigma^2 / tau`` per triad (summaries) and per axis (``axes``); the datasheet
+    figures and the spread they were drawn with; quanta.
 ``faults``
     ``{"t_s", "sensor", "axis", "kind", "size", "unit"}`` per spike, stuck axis, dropped sample.
 ``gnss_outliers``, ``gnss_outages``, ``gnss_noise``, ``temperature``
@@ -60,6 +62,8 @@ Groves, P. D. (2013), chapters 4 (sensor errors), 5 (mechanization), 9 (GNSS).
 
 from __future__ import annotations
 
+import dataclasses
+
 import datetime as _dt
 import logging
 import time
@@ -91,8 +95,11 @@ T0_NS = int((_dt.datetime(2026, 6, 1, 8, 0, 0, tzinfo=_dt.timezone.utc) - _GPS_E
 GM_COLUMNS = ("gyro_gm_x", "gyro_gm_y", "gyro_gm_z", "accel_gm_x", "accel_gm_y", "accel_gm_z")
 TRUTH_SIM_COLUMNS = TRUTH_COLUMNS + GM_COLUMNS
 # independent random streams (SeedSequence children), by name
+# (appended names leave the earlier children unchanged)
 _STREAMS = ("residual", "temperature", "gyro_gm", "accel_gm", "gyro_white", "accel_white", "faults", "gnss",
-            "odometer")
+            "unit_noise", "odometer")
+# the unit's own properties (follow unit_seed): residual calibration and the noise drawn around the datasheet
+_UNIT_STREAMS = ("residual", "unit_noise")
 
 
 def _streams(seed: int) -> dict[str, np.random.Generator]:
@@ -132,7 +139,7 @@ def simulate(profile: str = "demo", *, duration_s: float | None = None, align_s:
              imu_rate_hz: float = 1000.0, gnss_rate_hz: float = 1.0,
              origin_lla_deg: tuple[float, float, float] | None = None, seed: int = 0,
              ideal: bool = False, sensor: str = "bins500", truth_rate_hz: float = 100.0,
-             unit_seed: int | None = None, odometer: bool = False) -> Recording:
+             unit_seed: int | None = None, temp_offset_c: float = 0.0, odometer: bool = False) -> Recording:
     """Simulate a drive (see the module docstring for what the recording holds).
 
     Parameters
@@ -153,9 +160,14 @@ def simulate(profile: str = "demo", *, duration_s: float | None = None, align_s:
     sensor : str
         Preset name (``bins500``, ``mems``) or a preset YAML path.
     unit_seed : int, optional
-        Draws the unit's residual calibration from this seed instead of ``seed``: drives with the
-        same ``unit_seed`` and different ``seed`` are the same unit (same true calibration) with
-        new manoeuvres, noise, temperature ripple and GNSS errors.  ``None`` (default): ``seed``.
+        Draws the unit (its residual calibration and the noise parameters it realises around the
+        preset's datasheet figures) from this seed instead of ``seed``: drives with the same
+        ``unit_seed`` and different ``seed`` are the same unit (same true calibration, ARW, VRW,
+        Gauss-Markov sigma and tau) with new manoeuvres, noise samples, temperature ripple and GNSS
+        errors.  ``None`` (default): ``seed``.
+    temp_offset_c : float
+        Added to the preset's temperature law [deg C] (drives of one unit on a cold and a hot day:
+        the thermal coefficients act through ``T - temp_ref_c``).
     odometer : bool
         Also simulate the preset's wheel-speed sensor (the ``odometer`` table); ``--ideal``: exact speed.
 
@@ -182,7 +194,8 @@ def simulate(profile: str = "demo", *, duration_s: float | None = None, align_s:
         preset = _sensors.ideal_preset(preset)
     rngs = _streams(seed)
     if unit_seed is not None:
-        rngs["residual"] = _streams(int(unit_seed))["residual"]
+        unit_rngs = _streams(int(unit_seed))
+        rngs.update({name: unit_rngs[name] for name in _UNIT_STREAMS})
 
     R_vb = rpy_to_R(*preset.boresight_rpy)
     lever_b = preset.lever_imu_to_ant_b.copy()
@@ -204,11 +217,15 @@ def simulate(profile: str = "demo", *, duration_s: float | None = None, align_s:
     # ---- calibration: factory snapshot and the unit's true total parameters
     factory = load_calibration(preset.factory_calibration_path())
     temperature = _sensors.TemperatureProfile.from_preset(preset, rngs["temperature"])
+    if temp_offset_c:
+        temperature = dataclasses.replace(temperature, start_c=temperature.start_c + float(temp_offset_c),
+                                          end_c=temperature.end_c + float(temp_offset_c))
     temp_imu = temperature.temp_c(t_imu)
     model = str(factory.provenance.get("unit_model", preset.model))
     sim_provenance = {"kind": "simulated", "unit_model": model,
                       "software": f"bins500-graph {__version__}", "generator_version": GENERATOR_VERSION,
                       "notes": f"true parameters of the simulated unit (profile {profile}, seed {seed})"}
+    unit = _sensors.draw_unit_noise(preset, rngs["unit_noise"])
     gm_gyro = np.zeros((n_imu + 1, 3))
     gm_accel = np.zeros((n_imu + 1, 3))
     faults: list = []
@@ -226,14 +243,14 @@ def simulate(profile: str = "demo", *, duration_s: float | None = None, align_s:
                                               provenance=dict(sim_provenance))
         # generate from exactly the values the record holds (file form rounds to 12 digits)
         true_total = calibration_from_dict(calibration_to_dict(total))
-        gm_gyro = _sensors.gauss_markov(n_imu, 1.0 / imu_rate, preset.gyro.gm_sigma, preset.gyro.gm_tau_s,
+        gm_gyro = _sensors.gauss_markov(n_imu, 1.0 / imu_rate, unit.gyro_gm_sigma, unit.gyro_gm_tau_s,
                                         rngs["gyro_gm"])
-        gm_accel = _sensors.gauss_markov(n_imu, 1.0 / imu_rate, preset.accel.gm_sigma, preset.accel.gm_tau_s,
+        gm_accel = _sensors.gauss_markov(n_imu, 1.0 / imu_rate, unit.accel_gm_sigma, unit.accel_gm_tau_s,
                                          rngs["accel_gm"])
         gyro_raw = _sensors.triad_output(dtheta_true, dt, temp_imu, true_total.gyro, gm_gyro[1:],
-                                         preset.gyro.white, preset.gyro.quantum, rngs["gyro_white"])
+                                         unit.gyro_white, preset.gyro.quantum, rngs["gyro_white"])
         accel_raw = _sensors.triad_output(dv_true, dt, temp_imu, true_total.accel, gm_accel[1:],
-                                          preset.accel.white, preset.accel.quantum, rngs["accel_white"])
+                                          unit.accel_white, preset.accel.quantum, rngs["accel_white"])
         gyro_raw, accel_raw, keep, faults = _sensors.inject_faults(gyro_raw, accel_raw, t_imu, preset,
                                                                    rngs["faults"])
     imu_cols = {"dt": dt[keep]}
@@ -288,7 +305,7 @@ def simulate(profile: str = "demo", *, duration_s: float | None = None, align_s:
     true_errors = {
         "calibration": calibration_to_dict(true_total),
         "residual": calibration_to_dict(residual),
-        "noise": _sensors.noise_record(preset),
+        "noise": _sensors.noise_record(preset, None if ideal else unit),
         "faults": faults,
         "gnss_outliers": outliers,
         "gnss_outages": [{"start_s": s, "end_s": e} for s, e in outages],
@@ -341,13 +358,23 @@ def _gm_history(duration_s: float, imu_rate: float, n_imu: int, gm_gyro: np.ndar
             "note": "Gauss-Markov bias of the IMU sample covering t_s (row 0: the start state)"}
 
 
-def demo_recording_path() -> Path:
-    """Where the cached demo drive lives: ``data/demo.mcap`` in a source checkout (git-ignored),
-    else ``~/.cache/bins500-graph/demo.mcap``; the folder is created when needed."""
+#: the demo's two drives of one unit (``unit_seed`` 0: the same true calibration): the demo drive (the
+#: route ``bins500 demo`` navigates) and a calibration drive before it (a figure-8 at 10 Hz GNSS, the
+#: manoeuvre a unit is calibrated on)
+DEMO_DRIVES = {"demo": {"file": "demo.mcap", "profile": "demo", "seed": 0},
+               "calibration": {"file": "demo-calibration.mcap", "profile": "figure8", "seed": 7,
+                               "duration_s": 1200.0, "gnss_rate_hz": 10.0}}
+DEMO_UNIT_SEED = 0
+
+
+def demo_recording_path(drive: str = "demo") -> Path:
+    """Where a cached demo drive lives: ``data/demo.mcap`` (``drive="calibration"``:
+    ``data/demo-calibration.mcap``) in a source checkout (git-ignored), else ``~/.cache/bins500-graph/``;
+    the folder is created when needed."""
     repo_data = Path(__file__).resolve().parents[2] / "data"
     folder = repo_data if repo_data.is_dir() else Path.home() / ".cache" / "bins500-graph"
     folder.mkdir(parents=True, exist_ok=True)
-    return folder / "demo.mcap"
+    return folder / DEMO_DRIVES[drive]["file"]
 
 
 def _find_key(tree, key):
@@ -371,13 +398,21 @@ def _cached_version(path: Path) -> str | None:
         return None
 
 
-def ensure_demo_recording() -> Path:
-    """Simulate the demo drive (seed 0) and write it unless a current copy exists; return its path."""
+def ensure_demo_recording(drive: str = "demo") -> Path:
+    """Simulate a demo drive and write it unless a current copy exists; return its path.
 
-    path = demo_recording_path()
+    ``drive``: ``"demo"`` (the demo route, seed 0, 1800 s) or ``"calibration"`` (the same unit,
+    ``unit_seed`` 0: a 1200 s figure-8 with 10 Hz GNSS, seed 7, the drive ``bins500 demo`` calibrates on);
+    both at 1 kHz (:data:`DEMO_DRIVES`).
+    """
+
+    if drive not in DEMO_DRIVES:
+        raise Bins500Error(f"unknown demo drive {drive!r} (available: {', '.join(DEMO_DRIVES)})")
+    path = demo_recording_path(drive)
     if path.exists() and _cached_version(path) == GENERATOR_VERSION:
         return path
-    log.info("simulating the demo drive into %s", path)
-    rec = simulate("demo", seed=0)
+    log.info("simulating the %s drive of the demo unit into %s", drive, path)
+    spec = {k: v for k, v in DEMO_DRIVES[drive].items() if k != "file"}
+    rec = simulate(spec.pop("profile"), unit_seed=DEMO_UNIT_SEED, **spec)
     write_recording(path, rec, overwrite=True)
     return path

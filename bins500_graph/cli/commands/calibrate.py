@@ -26,6 +26,7 @@ from bins500_graph.base.files import file_sha256
 from bins500_graph.io import run_folder
 from bins500_graph.calibration.file import calibration_from_dict, flat_parameters, load_calibration, new_provenance, save_calibration
 from bins500_graph.calibration.pipeline import calibrate
+from bins500_graph.cli.commands.tuning import apply_tune, check_tune
 from bins500_graph.config import config_hash, load_config
 from bins500_graph.evaluation.metrics import forward_metrics, smoothed_metrics
 from bins500_graph.io.mcap import read_recording
@@ -33,11 +34,15 @@ from bins500_graph.io.mcap import read_recording
 log = logging.getLogger(__name__)
 
 
-def _calibration_block(run, truth_flat: dict | None) -> dict:
+def _calibration_block(run, truth_flat: dict | None, predicted: dict | None = None) -> dict:
     out = {}
     for name, row in run.table.iterrows():
         v = run.verdicts[name]
-        out[name] = {"factory": float(row["factory"]), "refined": float(row["refined"]),
+        extra = {}
+        if predicted is not None and name in predicted:
+            extra = {"predicted_sd": predicted[name].get("sd"), "predicted_observable": predicted[name].get("observable")}
+        out[name] = {**extra, "posterior_sd": None if not np.isfinite(row["posterior_sd"]) else float(row["posterior_sd"]),
+                     "factory": float(row["factory"]), "refined": float(row["refined"]),
                      "sd": None if not np.isfinite(row["sd"]) else float(row["sd"]),
                      "truth": None if truth_flat is None else truth_flat.get(name),
                      "observable": bool(v.observable), "reason": v.reason, "sd_ratio": v.sd_ratio,
@@ -46,22 +51,43 @@ def _calibration_block(run, truth_flat: dict | None) -> dict:
     return out
 
 
+def _read_plan(plan: Path | None) -> dict | None:
+    """The ``predicted`` block of a ``bins500 plan`` run folder (None without ``--plan``)."""
+    if plan is None:
+        return None
+    folder = Path(plan) if Path(plan).is_dir() else Path(plan).parent
+    path = folder / run_folder.SUMMARY_FILE
+    predicted = run_folder.read_summary(folder).get("predicted")
+    if not isinstance(predicted, dict) or not predicted:
+        raise Bins500Error("summary.json has no predicted block (not a bins500 plan run)", path)
+    return predicted
+
+
 def run(recording: Path, calib: Path, output: Path, config: Path | None, force: bool, out: Path,
-        json_out: bool) -> None:
-    """Calibrate on ``recording`` starting from ``calib``; write ``output`` and ``out/summary.json``."""
+        json_out: bool, plan: Path | None = None, tune: str | None = None) -> None:
+    """Calibrate on ``recording`` starting from ``calib``; write ``output`` and ``out/summary.json``.
+
+    ``plan``: a ``bins500 plan`` run folder of this route; its predicted sigmas and verdicts go beside the
+    achieved ones (``calibration.<name>.predicted_sd``, ``summary.json`` ``predicted``, the report).
+    ``tune`` ``auto``: the noise identified from the drive's standstills first (:mod:`.tuning`).
+    """
 
     output, out = Path(output), Path(out)
     if output.exists() and not force:
         raise Bins500Error("exists; refusing to overwrite (use --force)", output, exit_code=3)
     if output.resolve() == Path(calib).resolve():
         raise Bins500Error("the refined calibration would replace its parent; choose another -o", output)
+    check_tune(tune)
+    predicted = _read_plan(plan)
     timer = run_folder.StageTimer()
     with timer("read"):
         rec = read_recording(recording)
-        cfg = load_config(config)
+        cfg = load_config(config, {"filter": {"tune": tune}})
         factory = load_calibration(calib)
         rec_block = run_folder.recording_block(recording, rec)
         parent_sha = file_sha256(calib)
+    with timer("tune"):
+        cfg, tune_block = apply_tune(rec, cfg, factory)
     provenance = new_provenance(
         "refined", source_recording_sha256=rec_block["sha256"], parent_calibration_sha256=parent_sha,
         config_sha256=config_hash(cfg), source_recording=str(recording), parent_calibration=str(calib),
@@ -98,7 +124,7 @@ def run(recording: Path, calib: Path, output: Path, config: Path | None, force: 
     summary = run_folder.build_summary(
         "calibrate", recording=rec_block, timing=timer, reference=fm["reference"],
         forward=run_folder.accuracy_block(fm), smoothed=run_folder.accuracy_block(sm),
-        calibration=_calibration_block(run_, truth_flat),
+        calibration=_calibration_block(run_, truth_flat, predicted), predicted=predicted,
         consistency=run_folder.consistency_block(forward_nees_mean=fm["forward_nees_mean"],
                                                  smoothed_nees_mean=sm["smoothed_nees_mean"], nis_mean=fm["nis_mean"]),
         flags=run_folder.flags_block(forward=run_.forward.info.get("flags"), smoothed=run_.smoothed.info.get("flags")),
@@ -108,7 +134,7 @@ def run(recording: Path, calib: Path, output: Path, config: Path | None, force: 
         observability_rule=run_.info["gate"],
         solver={k: solver.get(k) for k in ("iterations", "initial_error", "final_error", "converged", "reason", "ok")},
         smoother_info={k: run_.smoothed.info.get(k) for k in ("n_keyframes", "n_factors", "chi2", "timing")},
-        clock=run_.forward.info.get("clock"))
+        clock=run_.forward.info.get("clock"), tune=tune_block)
     path = run_folder.write_summary(out, summary)
     if json_out:
         print(path.read_text())
