@@ -13,7 +13,7 @@ from bins500_graph.base.errors import Bins500Error
 from bins500_graph.base.units import DEG_RTH_TO_RAD_RTS, DEG_TO_RAD, DPH_TO_RPS, MG_TO_MPS2, MPS_RTH_TO_MPS_RTS
 from bins500_graph.calibration.model import Calibration
 from bins500_graph.config import default_config, load_config
-from bins500_graph.config.prefilter import PrefilterSettings
+from bins500_graph.config.prefilter import StandstillDetectorSettings, PrefilterSettings
 from bins500_graph.config.smoother import SmootherSettings
 from bins500_graph.config.strapdown import StrapdownSettings
 
@@ -23,7 +23,10 @@ RTH_TO_RTS = 1.0 / 60.0
 def test_prefilter_settings_carry_every_key_of_the_section():
     section = default_config()["prefilter"]
     st = PrefilterSettings.from_config(load_config())
-    assert {f.name for f in dataclasses.fields(st)} == set(section)
+    # every key but the standstill detector's subsection, which StandstillDetectorSettings reads (below)
+    assert {f.name for f in dataclasses.fields(st)} == set(section) - {"standstill"}
+    det = StandstillDetectorSettings.from_config(load_config())
+    assert {f.name for f in dataclasses.fields(det)} >= set(section["standstill"])
     assert st == PrefilterSettings.from_section(section) == PrefilterSettings()  # the defaults agree
     assert PrefilterSettings.from_config({"prefilter": {"noise_block_s": 2}}).noise_block_s == 2.0
     with pytest.raises(dataclasses.FrozenInstanceError):

@@ -216,7 +216,8 @@ def test_stationary_ideal_imu_equals_earth_rate_and_gravity():
     rec = simulate("static", duration_s=30.0, ideal=True, imu_rate_hz=200.0, origin_lla_deg=(42.0, -71.0, 35.0))
     truth = rec.truth
     R_nb = rpy_to_R(truth["roll"].iloc[0], truth["pitch"].iloc[0], truth["heading"].iloc[0])
-    lat, h = 42.0 * DEG_TO_RAD, 35.0
+    # at the IMU (the truth's point), which stands apart from the vehicle's reference point at the origin
+    lat, h = float(truth["lat"].iloc[0]), float(truth["h"].iloc[0])
     omega_ie_n = np.array(earth.earth_rate_n(lat), dtype=float)
     g_north, g_down = earth.gravity_normal(lat, h)
     dt = 1.0 / 200.0
