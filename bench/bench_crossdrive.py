@@ -35,7 +35,6 @@ import dataclasses
 import json
 import os
 import subprocess
-import sys
 import time
 from datetime import datetime, timezone
 from pathlib import Path
@@ -44,14 +43,7 @@ import numpy as np
 
 from bins500_graph.base.files import atomic_write_text  # noqa: E402
 from _machine import machine  # noqa: E402 (bench/ is on sys.path)
-from bench_onav import SETTLE_S, compare, factory_with_priors  # noqa: E402
-
-HERE = Path(__file__).resolve().parent
-ROOT = HERE.parent
-OUT = HERE / "out"
-BINS500 = str(Path(sys.executable).with_name("bins500"))
-CONFIG = HERE / "onav_filter.yaml"
-INSTALLATION = ROOT / "calib" / "installations" / "onav-n380-car.yaml"
+from bench_onav import BINS500, CONFIG, INSTALLATION, OUT, ROOT, SETTLE_S, compare, factory_with_priors  # noqa: E402
 OUTAGES_S = (5.0, 10.0, 30.0)  # the short drive navigates about 60 s: 30 s outages leave it no window
 PERIOD_FACTOR = 3.0
 SHORT = {"2021-03-29-automotive-stoplight-to-stoplight": "2021-03-29 (156 s)",

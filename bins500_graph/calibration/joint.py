@@ -66,7 +66,7 @@ from bins500_graph.base.units import DPH_TO_RPS, MG_TO_MPS2, MPS2_TO_MG, PPM_TO_
 from bins500_graph.calibration.compose import refine_calibration
 from bins500_graph.calibration.file import PARAMETER_NAMES, flat_parameters, new_provenance
 from bins500_graph.calibration.model import AXIS_NAMES, TRIADS, Calibration, TriadCalibration
-from bins500_graph.calibration.observability import GatingRule, Verdict, gate, not_estimated
+from bins500_graph.calibration.observability import GatingRule, Verdict, every_verdict, gate
 from bins500_graph.calibration.pipeline import CalibrationRun, calibrate
 from bins500_graph.calibration.posterior import BIAS_NAMES, bias_mean_sd
 from bins500_graph.config import load_config
@@ -397,15 +397,9 @@ def joint_calibrate(recordings: Sequence[Recording], factory: Calibration, confi
     verdicts_est = gate(sol.names, sol.covariance, sol.prior_sd, rule,
                         estimate=[est[n] if n in factory.sd else np.nan for n in sol.names])
     post_sd = dict(zip(sol.names, np.sqrt(np.clip(np.diag(sol.covariance), 0.0, None))))
-    verdicts: dict[str, Verdict] = {}
-    for name in PARAMETER_NAMES:
-        if name in verdicts_est:
-            verdicts[name] = verdicts_est[name]
-        elif "_temp_" in name:
-            verdicts[name] = not_estimated(name, "thermal coefficient: the drives' temperatures or its factory "
-                                                 "sigma missing")
-        else:
-            verdicts[name] = not_estimated(name, f"not in smoother.calibration_states: {settings.calibration_states}")
+    verdicts: dict[str, Verdict] = every_verdict(
+        verdicts_est, settings.calibration_states,
+        thermal_why="thermal coefficient: the drives' temperatures or its factory sigma missing")
     # the sigma a new drive sees for a refined bias: the unit's posterior and the turn-on spread
     mean_turn_sd = sol.turn_on_sd.mean(axis=0)
     accepted = {n: est[n] for n, v in verdicts.items() if v.observable}

@@ -55,6 +55,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from bins500_graph.base.errors import Bins500Error
+from bins500_graph.calibration.file import PARAMETER_NAMES
 from bins500_graph.config.smoother import CalibrationOutputSettings
 
 __all__ = ["GatingRule", "Verdict", "correlation_matrix", "gate"]
@@ -124,6 +125,21 @@ class Verdict:
 def not_estimated(name: str, why: str) -> Verdict:
     """Verdict of a parameter the smoother did not estimate (kept at its factory value)."""
     return Verdict(name=name, observable=False, reason=f"not estimated ({why})")
+
+
+def every_verdict(estimated: dict[str, Verdict], calibration_states, *,
+                  thermal_why: str = "thermal coefficients keep their factory values") -> dict[str, Verdict]:
+    """A verdict for every parameter of the calibration file: the gate's where it estimated one, else why
+    it was not estimated (a thermal coefficient: ``thermal_why``; otherwise not a smoother state)."""
+    out: dict[str, Verdict] = {}
+    for name in PARAMETER_NAMES:
+        if name in estimated:
+            out[name] = estimated[name]
+        elif "_temp_" in name:
+            out[name] = not_estimated(name, thermal_why)
+        else:
+            out[name] = not_estimated(name, f"not in smoother.calibration_states: {calibration_states}")
+    return out
 
 
 def correlation_matrix(covariance: np.ndarray) -> np.ndarray:

@@ -62,7 +62,7 @@ from bins500_graph.base.tables import Recording
 from bins500_graph.base.units import MPS2_TO_MG, RPS_TO_DPH
 from bins500_graph.calibration.compose import compose_triad, refine_calibration
 from bins500_graph.calibration.model import Calibration
-from bins500_graph.calibration.observability import GatingRule, Verdict, gate, not_estimated
+from bins500_graph.calibration.observability import GatingRule, Verdict, every_verdict, gate
 from bins500_graph.calibration.posterior import BIAS_NAMES, BIAS_TO_HUMAN, bias_mean_sd, posterior_blocks
 from bins500_graph.config.smoother import SmootherPriorSettings, SmootherSettings
 from bins500_graph.calibration.file import PARAMETER_NAMES, flat_parameters, new_provenance
@@ -209,15 +209,7 @@ def calibrate(rec: Recording, factory: Calibration, config: Mapping[str, Any] | 
               "accel": bias_mean_sd(co.accel_bias_instability_mps2 * MPS2_TO_MG, co.accel_bias_instability_tau_s,
                                     drive_s)}
 
-    verdicts: dict[str, Verdict] = {}
-    states = settings.calibration_states
-    for name in PARAMETER_NAMES:
-        if name in verdicts_est:
-            verdicts[name] = verdicts_est[name]
-        elif "_temp_" in name:
-            verdicts[name] = not_estimated(name, "thermal coefficients keep their factory values")
-        else:
-            verdicts[name] = not_estimated(name, f"not in smoother.calibration_states: {states}")
+    verdicts: dict[str, Verdict] = every_verdict(verdicts_est, settings.calibration_states)
 
     accepted = {n: estimate[n] for n, v in verdicts.items() if v.observable}
     new_sd = {}

@@ -36,9 +36,8 @@ import pandas as pd
 
 from bins500_graph.base.errors import Bins500Error
 from bins500_graph.base.tables import NAV_COLUMNS, Recording
-from bins500_graph.calibration.file import PARAMETER_NAMES
 from bins500_graph.calibration.model import Calibration
-from bins500_graph.calibration.observability import GatingRule, Verdict, gate, not_estimated
+from bins500_graph.calibration.observability import GatingRule, Verdict, every_verdict, gate
 from bins500_graph.calibration.pipeline import bias_prior_sd
 from bins500_graph.calibration.posterior import posterior_blocks
 from bins500_graph.config import load_config
@@ -122,16 +121,7 @@ def route_information(rec: Recording, factory: Calibration, config: Mapping[str,
 
 
 def _verdicts(names, cov, prior, rule: GatingRule, settings: SmootherSettings) -> dict[str, Verdict]:
-    est = gate(names, cov, prior, rule)
-    out = {}
-    for name in PARAMETER_NAMES:
-        if name in est:
-            out[name] = est[name]
-        elif "_temp_" in name:
-            out[name] = not_estimated(name, "thermal coefficients keep their factory values")
-        else:
-            out[name] = not_estimated(name, f"not in smoother.calibration_states: {settings.calibration_states}")
-    return out
+    return every_verdict(gate(names, cov, prior, rule), settings.calibration_states)
 
 
 @dataclass(frozen=True)
