@@ -58,7 +58,11 @@ from bins500_graph.strapdown.ned import NAV_Q, NAV_VEL
 #: the epoch kinds of a schedule, in the order they are processed at equal times
 KIND_GNSS, KIND_NHC, KIND_ODOMETER, KIND_STANDSTILL = 0, 1, 2, 3
 KIND_NAMES = {KIND_GNSS: "gnss", KIND_NHC: "nhc", KIND_ODOMETER: "odometer", KIND_STANDSTILL: "standstill"}
-RATE_WINDOW_S = 0.1  # the angular rate of a land-vehicle update: the mean over this span [s]
+#: the angular rate of a land-vehicle update: the mean over the last span [s].  Its lag (half the span) times the
+#: yaw acceleration times the lever arm is an error of the constraint: 0.1 s gave 4.3 mm of position error on an
+#: ideal figure-eight from truth (0.6 mm at 0.02 s; 0.4 mm without the NHC); over 0.02 s the rate noise of a
+#: MEMS unit stays below 1 mm/s at a 1.3 m lever
+RATE_WINDOW_S = 0.02
 
 
 @dataclass(frozen=True)

@@ -91,7 +91,10 @@ gnss:
 nhc:                                 # non-holonomic constraint of land vehicles (docs/land-vehicle-aiding.md):
                                      # the vehicle reference point's lateral and vertical velocities are zero
   enabled: auto                      # auto: where the recording's installation.vehicle is land; true; false
-  rate_hz: 10.0                      # updates per second, between GNSS epochs and through GNSS outages [Hz]
+  rate_hz: 2.0                       # updates per second, between GNSS epochs and through GNSS outages [Hz]:
+                                     # the constraint's errors (slip, suspension, residual mounting) are
+                                     # correlated over seconds, so faster updates would be over-confident
+                                     # (and cost 0.7 ms each: 10 Hz made the demo's forward run 3.5x slower)
   sd_lateral_mps: 0.1                # 1-sigma of the lateral velocity (tyre slip, vibration) [m/s]
   sd_vertical_mps: 0.1               # 1-sigma of the vertical velocity (suspension, road) [m/s]
   unknown_ref_lever_m: 2.0           # reference point unknown: the IMU origin, the sigmas widened by
@@ -106,7 +109,7 @@ nhc:                                 # non-holonomic constraint of land vehicles
   mount_diffusion_deg_per_rth: 0.0   # their random walk [deg/sqrt(h)]
 odometer:                            # wheel speed of the reference point (the recording's odometer table)
   enabled: auto                      # auto: where the recording has an odometer table; true; false
-  rate_hz: 10.0                      # at most this many updates per second [Hz]
+  rate_hz: 2.0                       # at most this many updates per second [Hz]
   sd_mps: 0.05                       # 1-sigma where the table gives none [m/s]
   sd_floor_mps: 0.01                 # lower bound of the sigma [m/s]
   scale_state: true                  # estimate the odometer scale-factor error
