@@ -155,6 +155,15 @@ def test_report_draws_the_smoothed_figures(run_dir, valid_summary):
     assert "summed over the worker processes" in page  # the protocol's parts say what they measure
 
 
+def _fix_noise_floor(rec, outage_s: float) -> float:
+    """The typical largest horizontal error of the fixes themselves over one outage window: the maximum of
+    ``n`` Rayleigh draws of the fixes' per-axis sigma, ``sigma sqrt(2 ln n)`` (a perfect solution judged against
+    the fixes scores this)."""
+    sigma = float(np.median(rec.gnss["sd_n"]))
+    n = outage_s * (len(rec.gnss) - 1) / float(rec.gnss.index[-1] - rec.gnss.index[0])
+    return sigma * float(np.sqrt(2.0 * np.log(n)))
+
+
 def test_gnss_reference_without_truth(drive):
     from bins500_graph.evaluation.protocol import evaluate
 
@@ -164,8 +173,10 @@ def test_gnss_reference_without_truth(drive):
     assert res["reference"] == "gnss"
     assert res["details"]["60"]["smoothed"]["errors"] == []
     f, s = res["forward"]["outage"]["60"], res["smoothed"]["outage"]["60"]
-    # measured 2026-12-18: forward 2.25 m, smoothed 1.41 m (ratio 0.62): both judged against the noisy fixes
-    assert np.isfinite(f) and np.isfinite(s) and 0.0 < s < 0.8 * f, (f, s)
+    # both are judged against the noisy fixes: the smoothed metric sits at the fixes' own noise floor (measured
+    # 2026-12-18: forward 1.57 m with the land aiding, 2.25 m before it; smoothed 1.42 m, floor 1.43 m)
+    floor = _fix_noise_floor(rec, 60.0)
+    assert np.isfinite(f) and np.isfinite(s) and 0.0 < s < f and 0.8 * floor < s < 1.15 * floor, (f, s, floor)
     assert res["smoothed"]["vel_rms_h_mps"] is None and res["consistency"]["smoothed_nees_mean"] is None
 
 
@@ -199,4 +210,6 @@ def test_gnss_reference_with_fixes_off_the_keyframe_grid(drive):
     maxima = np.asarray(res["details"]["60"]["smoothed"]["max_h_error_m"], float)
     assert len(maxima) and np.all(np.isfinite(maxima)), maxima
     f, s = res["forward"]["outage"]["60"], res["smoothed"]["outage"]["60"]
-    assert 0.0 < s < 0.8 * f, (f, s)  # measured 2026-12-18: 2.25 m and 1.41 m (ratio 0.63), as on the fix grid
+    # measured 2026-12-18: 1.71 m and 1.42 m (floor 1.43 m), as on the fix grid
+    floor = _fix_noise_floor(rec, 60.0)
+    assert 0.0 < s < f and 0.8 * floor < s < 1.15 * floor, (f, s, floor)
