@@ -45,6 +45,7 @@ from bins500_graph.base.tables import Recording
 from bins500_graph.calibration.file import calibration_for
 from bins500_graph.calibration.model import Calibration
 from bins500_graph.config.filter import FilterSettings
+from bins500_graph.filter.aiding import KIND_GNSS, LandAiding
 from bins500_graph.filter.assemble import EpochLog, assemble, navigation_modes
 from bins500_graph.filter.clock import ClockSensitivity
 from bins500_graph.filter.ekf import ConsistencyMonitor, RobustUpdater
@@ -117,7 +118,8 @@ class ForwardRun:
         imu, pre_info = imu_for_run(rec, cal, config, imu)
         self.clock_pre = time.perf_counter()
         t, dt, dth, dv = imu_arrays(imu)
-        model: ErrorModel = cls.for_run(st, t, dt, dth, dv)
+        land = LandAiding(rec, st, imu)
+        model: ErrorModel = cls.for_run(st, t, dt, dth, dv, land.blocks)
         info: dict[str, Any] = {"model": model.name, "state_set": model.layout.name, "n_states": model.n,
                                 "state_labels": list(model.layout.labels), "strapdown_method": st.strapdown_method,
                                 "calibration_serial": cal.unit_serial, **pre_info,
@@ -127,7 +129,8 @@ class ForwardRun:
         ctx = RunContext(rec=rec, settings=st, gnss=self._masked_inputs(gnss_mask),
                          lever_b=np.asarray(installation.lever_imu_to_ant_b, float),
                          R_vb=np.asarray(installation.R_vb, float),
-                         sensor_sd=sensor_prior_sd(model.ned_layout, st.prior, cal), t_start=float(t[0] - dt[0]),
+                         sensor_sd=sensor_prior_sd(model.ned_layout, st.prior, cal, st.nhc.mount_sd_rad,
+                                                   st.odometer.scale_sd), t_start=float(t[0] - dt[0]),
                          recorder=Recorder(), info=info, imu=imu)
         robust = st.robust
         monitor = ConsistencyMonitor(robust.monitor_window, robust.monitor_threshold)
@@ -135,13 +138,13 @@ class ForwardRun:
         def aligner_for(m: ErrorModel) -> ErrorModel:
             if m.in_motion_alignment_by is None:
                 return m
-            return model_class(m.in_motion_alignment_by).for_run(st, t, dt, dth, dv)
+            return model_class(m.in_motion_alignment_by).for_run(st, t, dt, dth, dv, land.blocks)
 
         self.t_nav_start, self.t_updates_from = initialise(model, ctx, init, aligner_for)
         self.updater = RobustUpdater(robust.gate_inflate_prob, robust.gate_reject_prob,
                                      (model.sd0 * robust.sd_min_fraction) ** 2, model.variance_bounds(robust),
                                      robust.max_consecutive_rejections)
-        self.rec, self.imu, self.model, self.ctx, self.monitor = rec, imu, model, ctx, monitor
+        self.rec, self.imu, self.model, self.ctx, self.monitor, self.land = rec, imu, model, ctx, monitor, land
         self.config, self.calibration = config, cal
         self.state = NavState.start(model, ctx, self.updater, self.t_nav_start)
 
@@ -156,7 +159,7 @@ class ForwardRun:
     def navigate(self, until_s: float | None = None, bar: progress.Task | None = None) -> None:
         """Process the GNSS epochs up to ``until_s`` [s] (all when None); ``bar`` as in :func:`navigate`."""
         navigate(self.model, self.ctx, self.updater, self.monitor, self.t_nav_start, self.t_updates_from,
-                 state=self.state, until_s=until_s, bar=bar)
+                 state=self.state, until_s=until_s, bar=bar, land=self.land)
 
     def snapshot(self) -> dict:
         """Where the run stands (model, updater, monitor, collectors, context); see :meth:`restore`."""
@@ -166,6 +169,7 @@ class ForwardRun:
                     (self.updater, self.monitor, st.clock.sig, st.clock.t_prev, st.gaps.p, st.next, ctx.info,
                      ctx.modes, self.model.F)),
                 "protection": copy.deepcopy((pr.n_seen, pr.runs, pr.n_reinit, pr.good, pr.good_t)),
+                "land": copy.deepcopy(self.land.mutable()),
                 "n_clock": len(st.clock.rows), "n_used": len(st.used_times), "n_innov": len(ctx.recorder.innov),
                 "n_epochs": len(st.epochs.t)}
 
@@ -180,6 +184,7 @@ class ForwardRun:
         st.gaps.info = ctx.info
         pr = st.protection
         pr.n_seen, pr.runs, pr.n_reinit, pr.good, pr.good_t = copy.deepcopy(snap["protection"])
+        self.land.restore(copy.deepcopy(snap["land"]))
         pr.updater = self.updater
         pr.events = ctx.info.setdefault("reinit", [])
         del st.clock.rows[snap["n_clock"]:]
@@ -228,8 +233,9 @@ class ForwardRun:
         mode_df = navigation_modes(list(ctx.modes), self.t_nav_start, self.state.used_times, float(t[-1]),
                                    st.gnss.max_gap_s)
         clock_filter = time.perf_counter()
+        ctx.info["land_aiding"] = self.land.info()
         result = assemble(model, self.rec, self.imu, mode_df, ctx.recorder, self.state.epochs, ctx.info,
-                          self.t_nav_start, self.monitor, self.state.clock.rows)
+                          self.t_nav_start, self.monitor, self.state.clock.rows, self.land.used_standstills())
         check_finite(result.trajectory, self.t_nav_start)
         if model.layout.labels != model.ned_layout.labels:
             result.info["state_labels_phi_equivalent"] = list(model.ned_layout.labels)
@@ -256,12 +262,14 @@ def run_patterns(rec: Recording, config: Mapping[str, Any] | None, calibration: 
 
 def navigate(model: ErrorModel, ctx: RunContext, updater: RobustUpdater, monitor: ConsistencyMonitor,
              t_nav_start: float, t_updates_from: float, *, state: NavState | None = None,
-             until_s: float | None = None, bar: progress.Task | None = None) -> NavState:
+             until_s: float | None = None, bar: progress.Task | None = None,
+             land: LandAiding | None = None) -> NavState:
     """The GNSS epochs after ``t_updates_from``: IMU gaps, propagation, position and velocity updates.
 
     Goes on from ``state`` (a new one when None) and stops before the first epoch after ``until_s``;
     returns the state: the epoch log, the times of the epochs whose update was used, the clock
-    diagnostic.  ``bar``: advanced in recording seconds, at most about 200 times a run (per epoch, never
+    diagnostic.  The epochs are the GNSS fixes and, with ``land``, the land-vehicle aiding epochs
+    (:meth:`LandAiding.schedule`).  ``bar``: advanced in recording seconds, at most about 200 times a run (per epoch, never
     per sample)."""
     t, g, st = model.t, ctx.gnss, ctx.settings
     gs = st.gnss
@@ -273,12 +281,28 @@ def navigate(model: ErrorModel, ctx: RunContext, updater: RobustUpdater, monitor
     use_robust = st.robust.enabled
     shown = progress.active() and bar is not None
     step_s = max((float(t[-1]) - float(t[0])) / 200.0, 1e-9) if shown else np.inf
-    while state.next < len(nav_idx):
-        gi = nav_idx[state.next]
-        tg = g.t_s[gi]
+    # the same schedule on every call (a GNSS mask only narrows ``usable``): ``state.next`` indexes it
+    sched = land.schedule(g.t_s, nav_idx, t_updates_from, float(t[-1])) if land is not None else None
+    kinds = sched.kind if sched is not None else np.zeros(len(nav_idx), np.int64)
+    indices = sched.index if sched is not None else nav_idx
+    times = sched.t_s if sched is not None else g.t_s[nav_idx]
+    while state.next < len(indices):
+        kind, gi, tg = kinds[state.next], indices[state.next], times[state.next]
         if until_s is not None and tg > until_s:
             return state
         state.next += 1
+        if kind != KIND_GNSS:  # an aiding epoch at the sample a previous epoch reached is still taken
+            i1 = int(np.searchsorted(t, tg, side="right"))
+            if i1 < model.k or i1 == 0:
+                continue
+            if i1 > model.k:
+                gaps.cross_before(model, i1)
+                model.run_to(i1)
+            if model.k >= len(t) and tg > t[-1]:
+                break
+            clock.propagate(model.F, float(tg))
+            land.apply(int(kind), int(gi), model, updater, monitor, ctx.recorder, float(tg), use_robust, clock)
+            continue
         i1 = int(np.searchsorted(t, tg, side="right"))
         if i1 <= model.k:
             continue
@@ -305,5 +329,5 @@ def navigate(model: ErrorModel, ctx: RunContext, updater: RobustUpdater, monitor
         epochs.record(t[model.k - 1], model, used)
         if shown and tg - (float(t[0]) + bar.done) >= step_s:
             bar.advance(float(tg) - float(t[0]) - bar.done)
-    state.next = len(nav_idx)
+    state.next = len(indices)
     return state

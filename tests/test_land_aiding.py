@@ -1,0 +1,310 @@
+"""Land-vehicle aiding: the non-holonomic constraint, the odometer, zero angular rate.
+
+Jacobians of every new measurement kind in both error models against finite differences of ``z``
+(the state moved by a closed-loop correction; the gyro-bias column through the compensated rate).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from bins500_graph.base.transform import rpy_to_R, rpy_to_quat
+from bins500_graph.config.filter import FilterSettings
+from bins500_graph.filter.driver import ERROR_MODELS
+from bins500_graph.filter.protocol import NonHolonomic, OdometerSpeed, ZeroAngularRate
+
+AIDING = ("mount", "odo")
+R_VB = rpy_to_R(0.01, -0.12, 0.09)  # a mounting with a few degrees of boresight (as the rtklib drive's)
+LEVER_REF_B = np.array([-1.3, 0.1, 0.6])
+OMEGA_B = np.array([0.02, -0.03, 0.25])  # a turn [rad/s]
+
+
+def _moving_model(name: str, state_set: str = "scale21", heading: float = 0.6):
+    st = FilterSettings.from_config({"filter": {"model": name, "state_set": state_set}})
+    t = np.arange(1, 21) * 0.01
+    model = ERROR_MODELS[name].for_run(st, t, np.full(20, 0.01), np.zeros((20, 3)), np.zeros((20, 3)), AIDING)
+    R_nv = rpy_to_R(0.02, 0.03, heading)
+    R_nb = R_nv @ R_VB
+    vel_n = R_nv @ np.array([12.0, 0.3, -0.1])
+    from bins500_graph.base.transform import R_to_quat
+
+    nav = np.concatenate([[np.radians(48.0), np.radians(11.0), 420.0], vel_n, R_to_quat(R_nb)])
+    model.set_from_ned(nav, np.eye(model.ned_layout.size) * 1e-4)
+    model.k = 20
+    model.comp.mount = np.array([0.004, -0.006])
+    model.comp.odo_scale = 0.012
+    return model
+
+
+def _tangent(model, dx: np.ndarray) -> np.ndarray:
+    """``dx`` with the quaternion blocks of the 17-state model on their tangent space."""
+    lay = model.layout
+    from bins500_graph.strapdown import wander as W
+
+    for block, sl in (("q0", W.WQ0), ("q1", W.WQ1)):
+        if lay.has(block):
+            q = model.nav[sl]
+            dq = dx[lay[block]]
+            dx[lay[block]] = dq - (q @ dq) * q
+    return dx
+
+
+def _quaternion_indices(lay) -> list[int]:
+    return [i for b in ("q0", "q1") if lay.has(b) for i in range(lay[b].start, lay[b].stop)]
+
+
+def _fd_columns(model, make_obs, eps: float):
+    """Finite-difference response of ``z`` to each error-state direction (the bias through the rate; the
+    quaternion blocks, constrained to their tangent space, are left NaN)."""
+    rows = model.measure(make_obs(OMEGA_B))
+    lay, n = model.layout, model.n
+    fd = np.full_like(rows.H, np.nan)
+    quat = _quaternion_indices(lay)
+    for i in range(n):
+        if i in quat:
+            continue
+        if lay["bg"].start <= i < lay["bg"].stop:
+            d = np.zeros(3)
+            d[i - lay["bg"].start] = eps
+            fd[:, i] = (model.measure(make_obs(OMEGA_B + d)).z - rows.z) / eps
+            continue
+        dx = np.zeros(n)
+        dx[i] = eps
+        snap = model.snapshot()
+        model.inject(dx)
+        z1 = model.measure(make_obs(OMEGA_B)).z
+        model.restore(snap)
+        # a correction removes dx from the error: z moves by -H dx
+        fd[:, i] = -(z1 - rows.z) / eps
+    return rows, fd
+
+
+@pytest.mark.parametrize("name", sorted(ERROR_MODELS))
+@pytest.mark.parametrize("kind", ["nhc", "odometer", "zaru"])
+def test_land_measurement_jacobians_match_finite_differences(name, kind):
+    model = _moving_model(name)
+    if kind == "nhc":
+        def make(w):
+            return NonHolonomic(R_VB, LEVER_REF_B, w, np.array([0.1, 0.1]))
+    elif kind == "odometer":
+        def make(w):
+            return OdometerSpeed(11.5, 0.05, R_VB, LEVER_REF_B, w)
+    else:
+        def make(w):
+            return ZeroAngularRate(w, 1e-4)
+    eps = 1e-6
+    rows, fd = _fd_columns(model, make, eps)
+    H = rows.H
+    lay = model.layout
+    quat = _quaternion_indices(lay)
+    other = [i for i in range(model.n) if i not in quat]
+    scale = np.abs(H).max()
+    np.testing.assert_allclose(fd[:, other], H[:, other], rtol=2e-4, atol=2e-4 * scale)
+    # quaternion blocks: random tangent directions, H dx against the finite difference
+    rng = np.random.default_rng(4)
+    for _ in range(6):
+        dx = np.zeros(model.n)
+        dx[quat] = rng.standard_normal(len(quat)) * eps
+        dx = _tangent(model, dx)
+        snap = model.snapshot()
+        z0 = model.measure(make(OMEGA_B)).z
+        model.inject(dx)
+        z1 = model.measure(make(OMEGA_B)).z
+        model.restore(snap)
+        np.testing.assert_allclose(-(z1 - z0), H @ dx, rtol=1e-3, atol=1e-3 * np.abs(H @ dx).max() + 1e-12)
+    # the land-vehicle columns are there and carry the expected physics
+    if kind == "nhc":
+        v_fwd = model.measure(OdometerSpeed(0.0, 1.0, R_VB, LEVER_REF_B, OMEGA_B)).z[0] / (1 + model.comp.odo_scale)
+        # yaw boresight turns forward speed into lateral velocity, pitch into vertical
+        np.testing.assert_allclose(H[0, lay["mount"].start + 1], -v_fwd, rtol=0.05)
+        np.testing.assert_allclose(H[1, lay["mount"].start], v_fwd, rtol=0.05)
+    if kind == "odometer":
+        assert H[0, lay["odo"].start] < -10.0
+    if kind == "zaru":
+        np.testing.assert_allclose(H[:, lay["bg"]], np.eye(3))
+
+
+# ---- the smoother's land factors: Jacobians against central differences on the manifold
+
+
+@pytest.mark.parametrize("kind", ["nhc", "odometer"])
+def test_smoother_land_factor_jacobians_match_finite_differences(kind):
+    import gtsam
+
+    from bins500_graph.smoother.factors.land_factors import make_land_velocity_factor
+
+    rng = np.random.default_rng(7)
+    R_eb = gtsam.Rot3.Expmap(rng.standard_normal(3))
+    v_e = R_eb.matrix() @ (R_VB.T @ np.array([12.0, 0.4, -0.2]))
+    dim = 2 if kind == "nhc" else 1
+    noise = gtsam.noiseModel.Unit.Create(dim)
+    keys = dict(mount_key=2, scale_key=3 if kind == "odometer" else None)
+    f = make_land_velocity_factor(kind, 0, 1, R_VB, LEVER_REF_B, OMEGA_B, noise, speed_mps=11.7, **keys)
+    vals = gtsam.Values()
+    vals.insert(0, gtsam.Pose3(R_eb, np.array([2.8e6, 2.2e6, 5.3e6])))
+    vals.insert(1, v_e)
+    vals.insert(2, np.array([0.01, -0.02]))
+    if kind == "odometer":
+        vals.insert(3, np.array([0.015]))
+    lin = f.linearize(vals)
+    A, b = lin.jacobian()
+    r0 = f.unwhitenedError(vals)
+    np.testing.assert_allclose(-b, r0, atol=1e-12)
+    dims = [6, 3, 2] + ([1] if kind == "odometer" else [])
+    fd = np.zeros_like(A)
+    col, eps = 0, 1e-6
+    for key, d in enumerate(dims):
+        for i in range(d):
+            dx = np.zeros(d)
+            dx[i] = eps
+            out = []
+            for sgn in (1.0, -1.0):
+                v2 = gtsam.Values(vals)
+                if key == 0:
+                    v2.update(0, vals.atPose3(0).retract(sgn * dx))
+                else:
+                    v2.update(key, vals.atVector(key) + sgn * dx)
+                out.append(f.unwhitenedError(v2))
+            fd[:, col] = (out[0] - out[1]) / (2 * eps)
+            col += 1
+    np.testing.assert_allclose(A, fd, rtol=1e-5, atol=1e-6)
+    # without rotation and mounting correction the residual is the vehicle-frame velocity put in
+    f0 = make_land_velocity_factor(kind, 0, 1, R_VB, LEVER_REF_B, np.zeros(3), noise, speed_mps=11.7)
+    expect = np.array([0.4, -0.2]) if kind == "nhc" else np.array([12.0 - 11.7])
+    np.testing.assert_allclose(f0.unwhitenedError(vals), expect, atol=1e-9)
+
+
+# ---- standstills anywhere in the drive: the detector against the simulator's truth, the flag table
+
+STOP_DRIVE = dict(duration_s=420.0, align_s=120.0, imu_rate_hz=100.0, seed=2, odometer=True)
+
+
+def _true_stops(rec, min_s: float = 4.0) -> list[tuple[float, float]]:
+    tr = rec.truth
+    t = tr.index.to_numpy(float)
+    speed = np.linalg.norm(tr[["vel_n", "vel_e", "vel_d"]].to_numpy(float), axis=1)
+    still = speed < 1e-3
+    edges = np.diff(np.concatenate([[0], still.astype(np.int8), [0]]))
+    a, b = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
+    return [(t[i], t[j - 1]) for i, j in zip(a, b) if t[j - 1] - t[i] >= min_s]
+
+
+def test_standstill_detector_finds_the_true_stops(drive_factory):
+    from bins500_graph.prefilter.stage import clean_imu
+
+    rec = drive_factory("demo", **STOP_DRIVE)
+    segs = clean_imu(rec).standstills[["start_s", "end_s"]].to_numpy(float)
+    stops = _true_stops(rec)
+    assert len(stops) >= 2  # the alignment standstill and at least one stop in the drive
+    tr = rec.truth
+    t_tr = tr.index.to_numpy(float)
+    speed = np.linalg.norm(tr[["vel_n", "vel_e", "vel_d"]].to_numpy(float), axis=1)
+    for a, b in segs:  # no false standstill: the truth stands still throughout each segment
+        inside = (t_tr >= a) & (t_tr <= b)
+        assert speed[inside].max() < 0.02, (a, b, speed[inside].max())
+    for a, b in stops:  # every true stop of 4 s or more is found, covering most of it
+        cover = sum(max(0.0, min(b, s1) - max(a, s0)) for s0, s1 in segs)
+        assert cover >= 0.6 * (b - a), (a, b, cover)
+
+
+def test_standstills_are_flagged_and_updated(drive_factory):
+    from bins500_graph.filter.forward import run_forward
+
+    rec = drive_factory("demo", **STOP_DRIVE)
+    res = run_forward(rec, None)
+    la = res.info["land_aiding"]
+    assert la["nhc"] and la["odometer"] and la["standstill"]  # a land vehicle with a wheel-speed table
+    assert la["counts"]["zupt_used"] > 0 and la["counts"]["zaru_used"] > 0
+    flags = res.flags
+    notes = flags[(flags["kind"] == "standstill") & (flags["severity"] == "note")]
+    # one note per standstill used (standstills closer than the merge gap share a row and count it)
+    assert int(notes["count"].sum()) == la["standstills_used"] >= 2
+    # the odometer scale-factor state finds the simulator's own scale error
+    true_scale = rec.meta.true_sensor_errors["odometer"]["scale_error_ppm"] * 1e-6
+    est = res.sensor_errors["odometer_scale"].to_numpy(float)[-1]
+    sd = res.sensor_errors["sd_odometer_scale"].to_numpy(float)[-1] if "sd_odometer_scale" in res.sensor_errors \
+        else np.nan
+    assert abs(est - true_scale) < max(1e-3, 3 * sd if np.isfinite(sd) else 0.0), (est, true_scale, sd)
+
+
+# ---- acceptance (issue 16): a simulated land drive, 60 s outages, NHC off / on / with the odometer
+
+#: the filter told the simulator preset's own noise and error magnitudes (a lab figure: the mems preset's
+#: ARW 0.15 deg/rth, VRW 0.06 m/s/rth, bias and scale priors near its residual ranges)
+MEMS_FILTER = {"state_set": "scale21", "noise": {"gyro_arw_deg_rth": 0.15, "accel_vrw_mps_rth": 0.06},
+               "drift_model": {"gyro_bias_diffusion_dph_per_rth": 0.1, "accel_bias_diffusion_mg_per_rth": 0.005},
+               "prior": {"gyro_bias_sd_dph": 7.0, "accel_bias_sd_mg": 1.4, "gyro_scale_sd_ppm": 700.0,
+                         "accel_scale_sd_ppm": 700.0}}
+OUTAGES = [(90.0, 150.0), (200.0, 260.0), (310.0, 370.0), (400.0, 460.0)]  # 60 s each [s]
+
+
+def _outage_maxima(rec, config) -> np.ndarray:
+    """Forward run with the GNSS fixes inside ``OUTAGES`` removed: the largest horizontal error against
+    truth inside each outage [m]."""
+    from bins500_graph.base.earth import radii
+    from bins500_graph.filter.forward import run_forward
+
+    t_g = rec.gnss.index.to_numpy(float)
+    mask = np.ones(len(t_g), bool)
+    for a, b in OUTAGES:
+        mask &= ~((t_g > a) & (t_g < b))
+    res = run_forward(rec, config, gnss_mask=mask)
+    tr = res.trajectory
+    t = tr.index.to_numpy(float)
+    truth = rec.truth
+    tt = truth.index.to_numpy(float)
+    lat_t, lon_t = (np.interp(t, tt, truth[c].to_numpy(float)) for c in ("lat", "lon"))
+    R_n, R_e = radii(lat_t)
+    dn = (tr["lat"].to_numpy(float) - lat_t) * R_n
+    de = (tr["lon"].to_numpy(float) - lon_t) * R_e * np.cos(lat_t)
+    err = np.hypot(dn, de)
+    return np.array([err[(t >= a) & (t <= b)].max() for a, b in OUTAGES]), res.info["land_aiding"]
+
+
+def test_nhc_and_odometer_shrink_the_60s_outage_error(drive_factory):
+    """Same drive, same seed: the non-holonomic constraint cuts the RMS of the outage maxima by at least 30 %,
+    the odometer by a further 30 % (issue 16 acceptance, reduced to one pattern of three 60 s outages on a
+    360 s sine drive of the mems preset, in-motion alignment)."""
+    rec = drive_factory("demo", duration_s=480.0, align_s=30.0, imu_rate_hz=100.0, sensor="mems", seed=1,
+                        odometer=True)
+    off, la_off = _outage_maxima(rec, {"filter": {**MEMS_FILTER, "nhc": {"enabled": False},
+                                                  "odometer": {"enabled": False}}})
+    nhc, la_nhc = _outage_maxima(rec, {"filter": {**MEMS_FILTER, "odometer": {"enabled": False}}})
+    odo, la_odo = _outage_maxima(rec, {"filter": MEMS_FILTER})
+    rms = {k: float(np.sqrt(np.mean(v ** 2))) for k, v in (("off", off), ("nhc", nhc), ("odo", odo))}
+    print("60 s outage RMS of maxima [m]:", rms)
+    assert not la_off["nhc"] and la_nhc["nhc"] and la_odo["nhc"] and la_odo["odometer"]  # auto: land vehicle
+    assert rms["nhc"] <= 0.7 * rms["off"], rms
+    assert rms["odo"] <= 0.7 * rms["nhc"], rms
+
+
+def test_smoother_takes_the_land_factors_and_flags_the_standstills(drive_factory):
+    from bins500_graph.filter.forward import run_forward
+    from bins500_graph.prefilter.stage import clean_imu
+    from bins500_graph.smoother import smooth
+    from bins500_graph.smoother.initial import forward_initial
+
+    rec = drive_factory("demo", **STOP_DRIVE)
+    imu = clean_imu(rec)
+    fwd = run_forward(rec, None, imu=imu)
+    initial = forward_initial(fwd)
+    assert "mount_pitch" in initial.attrs and "odometer_scale" in initial.attrs  # the forward run's final estimates
+    sm = smooth(rec, imu, initial, None)
+    land = sm.info["land"]
+    assert land["nhc"] and land["odometer"] and land["n_nhc"] > 100 and land["n_odometer"] > 100
+    assert land["n_standstills"] >= 1 and land["n_zero_velocity"] > 0
+    notes = sm.flags[(sm.flags["kind"] == "standstill") & (sm.flags["severity"] == "note")]
+    assert int(notes["count"].sum()) == land["n_standstills"]
+    # the smoothed reference point moves along the vehicle's x axis: its lateral velocity (the IMU's plus the
+    # yaw rate times the reference point's x lever, -1.3 m) at the NHC's noise or below
+    tr = sm.trajectory
+    R_nb = rpy_to_R(tr["roll"].to_numpy(), tr["pitch"].to_numpy(), tr["heading"].to_numpy())
+    v_b = np.einsum("kji,kj->ki", R_nb, tr[["vel_n", "vel_e", "vel_d"]].to_numpy())
+    R_vb = np.asarray(rec.meta.installation.R_vb)
+    v_v = v_b @ R_vb.T
+    yaw_rate = np.gradient(np.unwrap(tr["heading"].to_numpy()), tr.index.to_numpy(float))
+    l_v = R_vb @ np.asarray(rec.meta.installation.lever_imu_to_vehicle_ref_b)
+    lateral_ref = v_v[:, 1] + yaw_rate * l_v[0]
+    moving = v_v[:, 0] > 3.0
+    assert np.sqrt(np.mean(lateral_ref[moving] ** 2)) < 0.05
