@@ -46,7 +46,7 @@ from bins500_graph.prefilter.stage import clean_imu
 
 log = logging.getLogger(__name__)
 
-__all__ = ["MANOEUVRES", "Plan", "plan_route", "route_information", "simulate_route"]
+__all__ = ["MANOEUVRES", "Plan", "plan_route", "route_from_csv", "route_information", "simulate_route"]
 
 #: candidate manoeuvres: name -> (simulator profile, duration [s], what it is)
 MANOEUVRES: dict[str, tuple[str, float, str]] = {
@@ -59,13 +59,35 @@ PLAN_TRUTH_RATE_HZ = 10.0  # rows of the planned trajectory (the linearisation p
 DEFAULT_PLAN_IMU_RATE_HZ = 20.0  # the information is a density: 20 Hz and 50 Hz agree to 0.1 % (docs/calibration-planning.md)
 
 
-def simulate_route(profile: str, *, duration_s: float | None = None, align_s: float | None = None,
-                   imu_rate_hz: float = DEFAULT_PLAN_IMU_RATE_HZ, seed: int = 0, sensor: str = "bins500") -> Recording:
-    """A planned route: a simulated drive of the profile with the preset's noise (its truth is the plan)."""
+def simulate_route(profile, *, duration_s: float | None = None, align_s: float | None = None,
+                   imu_rate_hz: float = DEFAULT_PLAN_IMU_RATE_HZ, seed: int = 0, sensor: str = "bins500",
+                   origin_lla_deg: tuple[float, float, float] | None = None) -> Recording:
+    """A planned route: a simulated drive of the profile (a name, or a built
+    :class:`~bins500_graph.sim.profiles.Profile` such as a route CSV's) with the preset's noise (its
+    truth is the plan)."""
     from bins500_graph.sim.simulate import simulate
 
     return simulate(profile, duration_s=duration_s, align_s=align_s, imu_rate_hz=imu_rate_hz, seed=seed,
-                    sensor=sensor, truth_rate_hz=PLAN_TRUTH_RATE_HZ)
+                    sensor=sensor, truth_rate_hz=PLAN_TRUTH_RATE_HZ, origin_lla_deg=origin_lla_deg)
+
+
+def route_from_csv(path, *, imu_rate_hz: float = DEFAULT_PLAN_IMU_RATE_HZ, seed: int = 0, sensor: str = "bins500",
+                   origin_lla_deg: tuple[float, float, float] | None = None) -> tuple[Recording, dict]:
+    """A planned route from a trajectory CSV (:mod:`bins500_graph.sim.route`): smoothed, its kinematics
+    derived, the unit's IMU and GNSS simulated along it.  Returns the recording and what the smoothing did
+    (``max_deviation_m``: the integrated trajectory against the CSV's positions)."""
+    from bins500_graph.sim.route import deviation_m, read_route_csv, route_profile
+
+    table = read_route_csv(path, origin_lla_deg=origin_lla_deg)
+    rp = route_profile(table)
+    rec = simulate_route(rp.profile, imu_rate_hz=imu_rate_hz, seed=seed, sensor=sensor, origin_lla_deg=rp.origin_lla_deg)
+    tr = rec.truth
+    info = dict(rp.info, max_deviation_m=deviation_m(table, tr["lat"].to_numpy(float), tr["lon"].to_numpy(float),
+                                                     tr.index.to_numpy(float)))
+    if info["max_deviation_m"] > 10.0:
+        log.warning("%s: the smoothed route strays up to %.1f m from the CSV's positions (positions too "
+                    "coarse for the motion)", path, info["max_deviation_m"])
+    return rec, info
 
 
 @dataclass(frozen=True)

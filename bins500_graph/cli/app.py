@@ -303,7 +303,7 @@ def calibrate(
 
 @app.command()
 def plan(
-    route: Optional[Path] = typer.Argument(None, help="Planned route: a recording (.mcap; its truth, else its forward solution, is the trajectory)."),
+    route: Optional[Path] = typer.Argument(None, help="Planned route: a recording (.mcap; its truth, else its forward solution, is the trajectory) or a trajectory CSV (time_s, lat_deg/lon_deg/height_m or north_m/east_m/up_m, optional heading_deg; docs/calibration-planning.md)."),
     profile: Optional[str] = typer.Option(None, help="Simulated route: demo, figure8, straight, static, sine, walk, spin or hills."),
     duration: Optional[float] = typer.Option(None, help="Duration of the simulated route [s]."),
     calib: Path = typer.Option(..., help="The unit's (factory) calibration file: its sigmas are the priors."),
@@ -313,11 +313,20 @@ def plan(
     seed: int = typer.Option(0, help="Seed of the simulated route."),
     sensor: str = typer.Option("bins500", help="Sensor preset of the simulated route and manoeuvres."),
     manoeuvres: bool = typer.Option(True, help="Rank the candidate manoeuvres (figure-eights, a stop, turns in place, hills)."),
+    origin: Optional[str] = typer.Option(None, help="LAT_DEG,LON_DEG,H_M: the origin of a local (north_m/east_m/up_m) route CSV (default: the simulator's)."),
     json_out: bool = typer.Option(False, "--json", help="Print summary.json."),
 ):
     """Predict each calibration parameter's posterior sd and gate verdict for a route, without a solve."""
+    origin_t = None
+    if origin is not None:
+        try:
+            origin_t = tuple(float(v) for v in origin.split(","))
+        except ValueError:
+            origin_t = ()
+        if len(origin_t) != 3:
+            raise typer.BadParameter("give LAT_DEG,LON_DEG,H_M", param_hint="--origin")
     _run("plan", route=route, profile=profile, duration=duration, calib=calib, config=config, out=out,
-         json_out=json_out, imu_rate=imu_rate, seed=seed, sensor=sensor, manoeuvres=manoeuvres)
+         json_out=json_out, imu_rate=imu_rate, seed=seed, sensor=sensor, manoeuvres=manoeuvres, origin=origin_t)
 
 
 @app.command()

@@ -135,7 +135,7 @@ def _identity_factory(factory: Calibration) -> Calibration:
                                    "notes": "identity calibration: ideal simulated drive (raw == true)"})
 
 
-def simulate(profile: str = "demo", *, duration_s: float | None = None, align_s: float | None = None,
+def simulate(profile: "str | _profiles.Profile" = "demo", *, duration_s: float | None = None, align_s: float | None = None,
              imu_rate_hz: float = 1000.0, gnss_rate_hz: float = 1.0,
              origin_lla_deg: tuple[float, float, float] | None = None, seed: int = 0,
              ideal: bool = False, sensor: str = "bins500", truth_rate_hz: float = 100.0,
@@ -144,7 +144,9 @@ def simulate(profile: str = "demo", *, duration_s: float | None = None, align_s:
 
     Parameters
     ----------
-    profile : {"demo", "figure8", "straight", "static", "sine", "walk"}
+    profile : {"demo", "figure8", "straight", "static", "sine", "walk", "spin", "hills"} or Profile
+        A profile name, or a built :class:`~bins500_graph.sim.profiles.Profile` (a planned route from a
+        CSV, :mod:`bins500_graph.sim.route`; ``duration_s``, ``align_s`` are then its own).
     duration_s, align_s : float, optional
         Total duration and initial standstill [s]; profile defaults when None.
     imu_rate_hz, gnss_rate_hz, truth_rate_hz : float
@@ -188,7 +190,11 @@ def simulate(profile: str = "demo", *, duration_s: float | None = None, align_s:
     if gnss_rate > imu_rate:
         raise Bins500Error(f"gnss rate ({gnss_rate:g} Hz) must not exceed the imu rate ({imu_rate:g} Hz)")
     origin = _check_origin(DEFAULT_ORIGIN_LLA_DEG if origin_lla_deg is None else origin_lla_deg)
-    prof = _profiles.build_profile(profile, duration_s=duration_s, align_s=align_s, seed=seed)
+    if isinstance(profile, _profiles.Profile):
+        prof = profile
+        profile = prof.name
+    else:
+        prof = _profiles.build_profile(profile, duration_s=duration_s, align_s=align_s, seed=seed)
     preset = _sensors.load_sensor_preset(sensor)
     if ideal:
         preset = _sensors.ideal_preset(preset)

@@ -2,10 +2,10 @@
 
 The route is a simulator profile (``--profile NAME [--duration S]``: a drive of the unit's preset with
 its noise; its truth is the planned trajectory) or a recording (``ROUTE.mcap``: its truth when it has
-one, else its forward solution).  A trajectory CSV (``ROUTE.csv``) is refused with a message: turning
-a bare trajectory into IMU increments and GNSS fixes needs the simulator's kinematics fitted to it,
-which is not built yet (``docs/calibration-planning.md``).  No smoother solve: the graph is
-linearised at the trajectory (:mod:`bins500_graph.calibration.planner`).
+one, else its forward solution) or a bare trajectory (``ROUTE.csv``: times and positions, optional
+heading; smoothed, its kinematics derived and the unit's IMU and GNSS simulated along it,
+:mod:`bins500_graph.sim.route`; format in ``docs/calibration-planning.md``).  No smoother solve: the
+graph is linearised at the trajectory (:mod:`bins500_graph.calibration.planner`).
 
 Writes ``plan.parquet`` (per parameter: predicted sd, prior sd, sd ratio, verdict, reason),
 ``plan_manoeuvres.parquet`` (the candidates, best first, with the parameters each would make
@@ -24,7 +24,8 @@ import numpy as np
 from bins500_graph.base.errors import Bins500Error
 from bins500_graph.base.files import file_sha256
 from bins500_graph.calibration.file import load_calibration
-from bins500_graph.calibration.planner import DEFAULT_PLAN_IMU_RATE_HZ, MANOEUVRES, plan_route, simulate_route
+from bins500_graph.calibration.planner import (DEFAULT_PLAN_IMU_RATE_HZ, MANOEUVRES, plan_route, route_from_csv,
+                                               simulate_route)
 from bins500_graph.config import config_hash, load_config
 from bins500_graph.io import run_folder
 
@@ -33,21 +34,24 @@ log = logging.getLogger(__name__)
 
 def run(route: Path | None, profile: str | None, duration: float | None, calib: Path, config: Path | None,
         out: Path, json_out: bool = False, imu_rate: float = DEFAULT_PLAN_IMU_RATE_HZ, seed: int = 0,
-        sensor: str = "bins500", manoeuvres: bool = True) -> None:
+        sensor: str = "bins500", manoeuvres: bool = True,
+        origin: tuple[float, float, float] | None = None) -> None:
     """Plan ``route`` (a recording) or ``profile`` (simulated) with the unit ``calib``; write ``out/``."""
     out = Path(out)
     if (route is None) == (profile is None):
-        raise Bins500Error("give a ROUTE (.mcap) or --profile NAME, not both and not neither")
+        raise Bins500Error("give a ROUTE (.mcap or .csv) or --profile NAME, not both and not neither")
     timer = run_folder.StageTimer()
     with timer("read"):
         cfg = load_config(config)
         factory = load_calibration(calib)
         rec_block = None
-        if route is not None:
+        csv_block = None
+        if route is not None and Path(route).suffix.lower() == ".csv":
             route = Path(route)
-            if route.suffix.lower() == ".csv":
-                raise Bins500Error("a CSV route is not supported yet: simulate it or import the drive to MCAP",
-                                   route)
+            rec, csv_block = route_from_csv(route, imu_rate_hz=imu_rate, seed=seed, sensor=sensor, origin_lla_deg=origin)
+            csv_block = dict(csv_block, sha256=file_sha256(route))
+        elif route is not None:
+            route = Path(route)
             from bins500_graph.io.mcap import read_recording
 
             rec = read_recording(route)
@@ -71,7 +75,8 @@ def run(route: Path | None, profile: str | None, duration: float | None, calib: 
     summary = run_folder.build_summary(
         "plan", recording=rec_block, timing=timer, predicted=predicted, manoeuvres=man,
         route={"source": str(route) if route is not None else f"profile {profile}",
-               "duration_s": float(rec.duration_s), "imu_rate_hz": float(rec.meta.sensor.imu_rate_hz)},
+               "duration_s": float(rec.duration_s), "imu_rate_hz": float(rec.meta.sensor.imu_rate_hz),
+               **({"csv": csv_block} if csv_block is not None else {})},
         config=cfg, config_sha256=config_hash(cfg),
         calibration_file=str(calib), calibration_sha256=file_sha256(calib),
         observability_rule=plan.info["gate"],
