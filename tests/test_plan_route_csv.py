@@ -20,8 +20,8 @@ from conftest import read_valid_summary  # noqa: E402
 
 pytestmark = pytest.mark.xdist_group("plan")
 
-# the CSV route's predicted sds against the profile's: measured within 0.4 % (figure8, course); "a few %"
-# is the bound
+# the CSV route's predicted sds against the profile's, largest deviation measured: figure8 (course) 0.4 %,
+# hills (local frame) 0.9 %, straight 1.1 %, spin (heading column) 2.0 %; the bound is the brief's "a few %"
 SD_REL_TOL = 0.03
 
 
