@@ -102,6 +102,7 @@ def refine_calibration(factory: Calibration, corrections: Mapping[str, float], s
     new_sd.update({k: float(v) for k, v in sd.items()})
     return Calibration(gyro=triads["gyro"], accel=triads["accel"], unit_serial=factory.unit_serial, sd=new_sd,
                        provenance=dict(provenance if provenance is not None else factory.provenance),
-                       observability=dict(observability or {}))
+                       observability=dict(observability or {}),
+                       bias_repeatability=dict(factory.bias_repeatability))
 
 

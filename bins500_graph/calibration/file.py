@@ -121,8 +121,14 @@ PARAMETER_NAMES: tuple[str, ...] = tuple(
 """Every flat parameter name, in a fixed order: per triad (gyro, accel) bias x..z, scale x..z,
 misalign xy xz yx yz zx zy, bias_temp x..z, scale_temp x..z (36 names)."""
 
+def _repeatability_key(triad: str) -> str:
+    """``bias_repeatability_dph`` / ``bias_repeatability_mg``: the unit's run-to-run bias repeatability."""
+    return f"bias_repeatability_{_BIAS_UNIT[triad]}"
+
+
 def _triad_keys(triad: str) -> tuple[str, ...]:
-    return ("temp_ref_c",) + tuple(_file_key(triad, g, sd) for g, _, _ in _GROUPS for sd in (False, True))
+    return ("temp_ref_c",) + tuple(_file_key(triad, g, sd) for g, _, _ in _GROUPS for sd in (False, True)) + (
+        _repeatability_key(triad),)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -179,7 +185,8 @@ def _vector(section: Mapping, key: str, components: tuple[str, ...], prefix: str
     return np.array([_number(block[c], f"{prefix}.{key}.{c}", path, nonneg=nonneg) for c in components])
 
 
-def _triad_from_dict(triad: str, section: Any, path, sd_out: dict[str, float]) -> TriadCalibration:
+def _triad_from_dict(triad: str, section: Any, path, sd_out: dict[str, float],
+                     rep_out: dict[str, float] | None = None) -> TriadCalibration:
     section = _mapping(section, triad, path)
     _check_keys(section, _triad_keys(triad), triad, path)
     temp_ref_c = _number(section.get("temp_ref_c", 25.0), f"{triad}.temp_ref_c", path)
@@ -201,6 +208,11 @@ def _triad_from_dict(triad: str, section: Any, path, sd_out: dict[str, float]) -
             sd = _vector(section, sd_key, comps, triad, path, nonneg=True)
             for comp, s in zip(comps, sd):
                 sd_out[_flat_name(triad, group, comp)] = float(s)
+    rep_key = _repeatability_key(triad)
+    if rep_out is not None and section.get(rep_key) is not None:
+        rep = _vector(section, rep_key, AXIS_NAMES, triad, path, nonneg=True)
+        for comp, r in zip(AXIS_NAMES, rep):
+            rep_out[_flat_name(triad, "bias", comp)] = float(r)
     misalign = np.zeros((3, 3))
     for (i, j), m in zip(MISALIGN_PAIRS, values["misalign"]):
         misalign[i, j] = m
@@ -274,11 +286,12 @@ def calibration_from_dict(d: Mapping[str, Any], path: str | os.PathLike | None =
         provenance.setdefault("unit_model", str(unit["model"]))
 
     sd: dict[str, float] = {}
+    rep: dict[str, float] = {}
     triads = {}
     for triad in TRIADS:
         if triad not in d:
             _fail(f"missing section {triad!r}", path)
-        triads[triad] = _triad_from_dict(triad, d[triad], path, sd)
+        triads[triad] = _triad_from_dict(triad, d[triad], path, sd, rep)
 
     observability = _plain(_mapping(d.get("observability", {}) or {}, "observability", path),
                            "observability", path)
@@ -290,7 +303,7 @@ def calibration_from_dict(d: Mapping[str, Any], path: str | os.PathLike | None =
 
     sd_ordered = {name: sd[name] for name in PARAMETER_NAMES if name in sd}
     return Calibration(gyro=triads["gyro"], accel=triads["accel"], unit_serial=serial,
-                       sd=sd_ordered, provenance=provenance, observability=observability)
+                       sd=sd_ordered, provenance=provenance, observability=observability, bias_repeatability=rep)
 
 
 def _round(value: float) -> float:
@@ -327,6 +340,12 @@ def calibration_to_dict(cal: Calibration) -> dict[str, Any]:
             elif any(present):
                 missing = [n for n, p in zip(names, present) if not p]
                 raise Bins500Error(f"calibration sd gives part of {triad}.{group} but lacks {missing}")
+        rep_names = [_flat_name(triad, "bias", c) for c in AXIS_NAMES]
+        if all(n in cal.bias_repeatability for n in rep_names):
+            section[_repeatability_key(triad)] = {c: _round(cal.bias_repeatability[n])
+                                                  for c, n in zip(AXIS_NAMES, rep_names)}
+        elif any(n in cal.bias_repeatability for n in rep_names):
+            raise Bins500Error(f"calibration bias_repeatability gives part of {triad} but not every axis")
         out[triad] = section
     out["observability"] = _plain(dict(cal.observability), "observability", None)
     return out

@@ -24,8 +24,9 @@ drive's states map onto the shared block ``theta`` and its turn-on bias ``e_d``:
 
 with ``dT_d`` the drive's mean temperature minus the factory reference, ``e_d ~ N(0, sigma_e^2)``:
 ``sigma_e^2 = repeatability^2 + bias_mean_sd(instability, tau, T_d)^2`` (the unit's run-to-run
-repeatability, ``smoother.calibration_output.*_bias_repeatability_*``, and the drive mean of the in-run
-wander).  ``theta`` has the factory sigmas as priors.  The normal equations of
+repeatability: ``smoother.calibration_output.*_bias_repeatability_*`` when set, else the calibration
+file's ``bias_repeatability_*`` blocks, else 0, :func:`bias_repeatability`; and the drive mean of the
+in-run wander).  ``theta`` has the factory sigmas as priors.  The normal equations of
 ``sum_d [x_d^T S_d x_d / 2 - eta_d^T x_d] + theta^T P_theta theta / 2 + sum_d e_d^T e_d / (2 sigma_e^2)``
 in ``(theta, e_1 .. e_D)`` are solved densely; the posterior covariance of ``theta`` is gated by
 :func:`~bins500_graph.calibration.observability.gate` (the joint posterior) and the observable
@@ -74,7 +75,8 @@ from bins500_graph.config.smoother import SmootherSettings
 
 log = logging.getLogger(__name__)
 
-__all__ = ["DriveContribution", "JointRun", "joint_calibrate", "combine_drives", "drive_contribution"]
+__all__ = ["DriveContribution", "JointRun", "bias_repeatability", "joint_calibrate", "combine_drives",
+           "drive_contribution"]
 
 BIAS_TEMP_NAMES = tuple(f"gyro_bias_temp_{a}_dph_per_c" for a in AXIS_NAMES) + tuple(
     f"accel_bias_temp_{a}_mg_per_c" for a in AXIS_NAMES)
@@ -162,16 +164,38 @@ class JointSolution:
     prior_sd: np.ndarray
     turn_on: np.ndarray  # (D, 6) per-drive turn-on bias estimates
     turn_on_sd: np.ndarray  # (D, 6) their prior sigma (repeatability with the in-run drive mean)
+    repeatability: np.ndarray = field(default_factory=lambda: np.zeros(6))  # (6,) the unit's, deg/h and mg
+    repeatability_source: str = ""
 
 
-def _turn_on_sd(settings: SmootherSettings, duration_s: float) -> np.ndarray:
+def bias_repeatability(settings: SmootherSettings, factory: Calibration) -> tuple[np.ndarray, str]:
+    """The unit's run-to-run bias repeatability per bias (``BIAS_NAMES`` order, deg/h and mg) and its source.
+
+    ``smoother.calibration_output.*_bias_repeatability_*`` when set (one figure per triad), else the
+    calibration file's ``bias_repeatability_*`` blocks (the unit's model), else 0 (the drives' turn-on
+    biases then differ only by the drive mean of the in-run wander)."""
     co = settings.calibration_output
-    g = np.hypot(co.gyro_bias_repeatability_rps * RPS_TO_DPH,
-                 bias_mean_sd(co.gyro_bias_instability_rps * RPS_TO_DPH, co.gyro_bias_instability_tau_s, duration_s))
-    a = np.hypot(co.accel_bias_repeatability_mps2 * MPS2_TO_MG,
-                 bias_mean_sd(co.accel_bias_instability_mps2 * MPS2_TO_MG, co.accel_bias_instability_tau_s,
-                              duration_s))
-    return np.r_[[g] * 3, [a] * 3]
+    out = np.zeros(6)
+    sources = []
+    for k, (triad, value, to_human) in enumerate((("gyro", co.gyro_bias_repeatability_rps, RPS_TO_DPH),
+                                                   ("accel", co.accel_bias_repeatability_mps2, MPS2_TO_MG))):
+        names = BIAS_NAMES[3 * k:3 * k + 3]
+        if value is not None:
+            out[3 * k:3 * k + 3] = float(value) * to_human
+            sources.append(f"{triad}: configuration")
+        elif all(n in factory.bias_repeatability for n in names):
+            out[3 * k:3 * k + 3] = [factory.bias_repeatability[n] for n in names]
+            sources.append(f"{triad}: calibration file")
+        else:
+            sources.append(f"{triad}: none given (0)")
+    return out, "; ".join(sources)
+
+
+def _turn_on_sd(settings: SmootherSettings, duration_s: float, repeatability: np.ndarray) -> np.ndarray:
+    co = settings.calibration_output
+    g = bias_mean_sd(co.gyro_bias_instability_rps * RPS_TO_DPH, co.gyro_bias_instability_tau_s, duration_s)
+    a = bias_mean_sd(co.accel_bias_instability_mps2 * MPS2_TO_MG, co.accel_bias_instability_tau_s, duration_s)
+    return np.hypot(np.asarray(repeatability, float), np.r_[[g] * 3, [a] * 3])
 
 
 def combine_drives(drives: Sequence[DriveContribution], factory: Calibration, settings: SmootherSettings,
@@ -181,8 +205,11 @@ def combine_drives(drives: Sequence[DriveContribution], factory: Calibration, se
 
     ``bias_prior_sd`` (6,), ``calibration_prior_sd`` (n_c,): the priors of the shared biases and
     corrections (those of the single-drive graphs).  ``thermal``: estimate the thermal coefficients
-    (needs every drive's temperature and the factory sigmas of the coefficients).
+    (needs every drive's temperature and the factory sigmas of the coefficients).  The turn-on biases'
+    prior: :func:`bias_repeatability` (configuration, else the calibration file) with the drive mean of
+    the in-run wander.
     """
+    repeatability, rep_source = bias_repeatability(settings, factory)
     if not drives:
         raise Bins500Error("joint calibration: no drives")
     names_d = drives[0].names
@@ -231,7 +258,7 @@ def combine_drives(drives: Sequence[DriveContribution], factory: Calibration, se
         J[np.arange(6), e0 + np.arange(6)] = 1.0
         H += J.T @ drv.information @ J
         g += J.T @ drv.vector
-        turn_sd[d] = _turn_on_sd(settings, drv.duration_s)
+        turn_sd[d] = _turn_on_sd(settings, drv.duration_s, repeatability)
         H[e0 + np.arange(6), e0 + np.arange(6)] += 1.0 / turn_sd[d] ** 2
     H = 0.5 * (H + H.T)
     try:
@@ -242,7 +269,8 @@ def combine_drives(drives: Sequence[DriveContribution], factory: Calibration, se
     cov_all = Linv.T @ Linv
     z = cov_all @ g
     return JointSolution(names=tuple(names), estimate=z[:p], covariance=cov_all[:p, :p], prior_sd=prior_arr,
-                         turn_on=z[p:].reshape(D, 6), turn_on_sd=turn_sd)
+                         turn_on=z[p:].reshape(D, 6), turn_on_sd=turn_sd, repeatability=repeatability,
+                         repeatability_source=rep_source)
 
 
 def _with_thermal(cal: Calibration, corrections: Mapping[str, float]) -> Calibration:
@@ -444,6 +472,8 @@ def joint_calibrate(recordings: Sequence[Recording], factory: Calibration, confi
             "per_drive_solver": per_drive_solver,
             "turn_on_bias": {d.label: dict(zip(BIAS_NAMES, sol.turn_on[i].tolist())) for i, d in enumerate(drives)},
             "turn_on_sd": dict(zip(BIAS_NAMES, mean_turn_sd.tolist())),
+            "bias_repeatability": dict(zip(BIAS_NAMES, sol.repeatability.tolist())),
+            "bias_repeatability_source": sol.repeatability_source,
             "outer_iterations": max(int(outer_iterations), 1), "outer_shift_sigma": shifts}
     return JointRun(drives=tuple(drives), solution=sol, refined=refined, table=table, verdicts=verdicts,
                     timing_s=timing, info=info)

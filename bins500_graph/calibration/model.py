@@ -126,6 +126,9 @@ class Calibration:
 
     ``sd`` maps file parameter names (``gyro_bias_x_dph`` ...) to their 1-sigma in the same human
     unit; ``provenance`` and ``observability`` are carried verbatim to and from the file.
+    ``bias_repeatability`` maps the bias names (``gyro_bias_x_dph`` ... ``accel_bias_z_mg``) to the unit's
+    run-to-run (turn-on) bias repeatability, 1-sigma in the same unit: how far one switch-on's constant
+    bias lies from the unit's (the file's ``bias_repeatability_dph`` / ``_mg`` blocks; empty: not given).
     """
 
     gyro: TriadCalibration = field(default_factory=TriadCalibration)
@@ -134,6 +137,7 @@ class Calibration:
     sd: dict[str, float] = field(default_factory=dict)
     provenance: dict[str, Any] = field(default_factory=dict)
     observability: dict[str, Any] = field(default_factory=dict)
+    bias_repeatability: dict[str, float] = field(default_factory=dict)
 
     def triad(self, name: str) -> TriadCalibration:
         """The triad called ``"gyro"`` or ``"accel"``."""

@@ -195,9 +195,10 @@ class CalibrationOutputSettings:
     gyro_bias_instability_tau_s : float  its correlation time [s]
     accel_bias_instability_mps2 : float  [m/s^2]
     accel_bias_instability_tau_s : float  [s]
-    gyro_bias_repeatability_rps, accel_bias_repeatability_mps2 : float
+    gyro_bias_repeatability_rps, accel_bias_repeatability_mps2 : float or None
         run-to-run (turn-on) bias repeatability of the unit [rad/s, m/s^2]: the spread of a drive's
-        constant bias about the unit's, beyond the drive mean of the in-run wander (joint calibration)
+        constant bias about the unit's, beyond the drive mean of the in-run wander (joint calibration);
+        None: the calibration file's (``Calibration.bias_repeatability``), 0 where it has none
     """
 
     max_sd_ratio: float
@@ -209,8 +210,8 @@ class CalibrationOutputSettings:
     gyro_bias_instability_tau_s: float
     accel_bias_instability_mps2: float
     accel_bias_instability_tau_s: float
-    gyro_bias_repeatability_rps: float = 0.0
-    accel_bias_repeatability_mps2: float = 0.0
+    gyro_bias_repeatability_rps: float | None = None
+    accel_bias_repeatability_mps2: float | None = None
 
 
 @dataclass(frozen=True)
@@ -340,5 +341,7 @@ def _calibration_output(co: Mapping[str, Any]) -> CalibrationOutputSettings:
         gyro_bias_instability_tau_s=float(co["gyro_bias_instability_tau_s"]),
         accel_bias_instability_mps2=co["accel_bias_instability_mg"] * MG_TO_MPS2,
         accel_bias_instability_tau_s=float(co["accel_bias_instability_tau_s"]),
-        gyro_bias_repeatability_rps=float(co["gyro_bias_repeatability_dph"]) * DPH_TO_RPS,
-        accel_bias_repeatability_mps2=float(co["accel_bias_repeatability_mg"]) * MG_TO_MPS2)
+        gyro_bias_repeatability_rps=(None if co["gyro_bias_repeatability_dph"] is None
+                                     else float(co["gyro_bias_repeatability_dph"]) * DPH_TO_RPS),
+        accel_bias_repeatability_mps2=(None if co["accel_bias_repeatability_mg"] is None
+                                       else float(co["accel_bias_repeatability_mg"]) * MG_TO_MPS2))

@@ -124,7 +124,9 @@ def run(recordings: Sequence[Path], calib: Path, output: Path, config: Path | No
         observability_rule=jr.info["gate"], solver=_solver_block(jr.info["per_drive_solver"]), drives=drives,
         joint={"n_drives": jr.info["n_drives"], "n_estimated": jr.info["n_estimated"],
                "n_observable": jr.info["n_observable"], "gained": jr.info["gained"],
-               "turn_on_sd": jr.info["turn_on_sd"], "outer_iterations": jr.info["outer_iterations"],
+               "turn_on_sd": jr.info["turn_on_sd"], "bias_repeatability": jr.info["bias_repeatability"],
+               "bias_repeatability_source": jr.info["bias_repeatability_source"],
+               "outer_iterations": jr.info["outer_iterations"],
                "outer_shift_sigma": jr.info["outer_shift_sigma"]})
     path = run_folder.write_summary(out, summary)
     if json_out:

@@ -77,8 +77,11 @@ calibration_output:                  # bins500 calibrate (bins500_graph/calibrat
   gyro_bias_instability_tau_s: 1800.0  # added to the refined bias sigma (the constant part is what
   accel_bias_instability_mg: 0.005   # the file keeps; the drive's mean of the wander is not separable)
   accel_bias_instability_tau_s: 900.0
-  gyro_bias_repeatability_dph: 0.0   # joint calibration: run-to-run spread of a drive's constant bias
-  accel_bias_repeatability_mg: 0.0   # about the unit's, beyond the drive mean of the wander above
+  gyro_bias_repeatability_dph: null  # joint calibration: run-to-run (turn-on) spread of a drive's constant
+  accel_bias_repeatability_mg: null  # bias about the unit's, beyond the drive mean of the wander above; the
+                                     # prior tying the drives' turn-on biases. null: the calibration file's
+                                     # gyro.bias_repeatability_dph / accel.bias_repeatability_mg (the unit's
+                                     # model), 0 where the file has none (docs/calibration-planning.md)
 _schema:
   keyframe_interval_s: {min: 0.0}
   noise.gyro_arw_deg_rth: {type: float, nullable: true, min: 0.0}
@@ -99,5 +102,5 @@ _schema:
   calibration_output.gyro_bias_instability_tau_s: {min: 0.0}
   calibration_output.accel_bias_instability_mg: {min: 0.0}
   calibration_output.accel_bias_instability_tau_s: {min: 0.0}
-  calibration_output.gyro_bias_repeatability_dph: {min: 0.0}
-  calibration_output.accel_bias_repeatability_mg: {min: 0.0}
+  calibration_output.gyro_bias_repeatability_dph: {type: float, nullable: true, min: 0.0}
+  calibration_output.accel_bias_repeatability_mg: {type: float, nullable: true, min: 0.0}
