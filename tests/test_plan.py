@@ -116,3 +116,7 @@ def test_calibrate_with_plan_reports_predicted_against_achieved(tmp_path):
             assert abs(e["predicted_sd"] / e["posterior_sd"] - 1.0) < SD_REL_TOL, name
     html = write_report(tmp_path / "run", foxglove=False).html.read_text()
     assert "predicted σ (plan)" in html and "achieved posterior σ" in html
+    # the figure of predicted against achieved sigma is drawn, not its placeholder (a figure that raises
+    # makes write_report raise ReportFigureError)
+    assert "The plan's predicted σ against the σ calibrate achieved" in html
+    assert "bins500 calibrate --plan PLAN_RUN/" not in html

@@ -535,3 +535,39 @@ def plot_outage_errors(ax, rows: Sequence[Mapping[str, Any]]) -> None:
     ax.set_title("Outage protocol")
     ax.grid(alpha=0.3, axis="y")
     _legend(ax, loc="upper left")
+
+
+def plot_predicted_vs_achieved(ax, rows: Sequence[Mapping[str, Any]], gate: float = 0.5) -> None:
+    """Each estimated parameter's planned (``bins500 plan``) against achieved (``calibrate``) posterior
+    sigma, both over the prior sigma, with the gate's threshold: points off the diagonal are where the
+    drive differed from the plan; crosses where the gate's verdicts differ."""
+    pts = []
+    for r in rows:
+        post, pred, ratio = r.get("posterior_sd"), r.get("predicted_sd"), r.get("sd_ratio")
+        if post and pred and ratio and np.isfinite([post, pred, ratio]).all():
+            prior = post / ratio
+            same = r.get("observable") == r.get("predicted_observable") if r.get("predicted_observable") is not None \
+                else None
+            pts.append((pred / prior, ratio, str(r.get("parameter", "")), same))
+    if not pts:
+        placeholder(ax, "Predicted against achieved σ", "not in this run: bins500 calibrate --plan PLAN_RUN/")
+        return
+    x, y = np.array([p[0] for p in pts]), np.array([p[1] for p in pts])
+    # the gate's verdicts (the ratio and the correlation rules) where the run carries both, else the ratio rule
+    agree = np.array([p[3] if p[3] is not None else (p[0] <= gate) == (p[1] <= gate) for p in pts], bool)
+    ax.plot([0, 1.05], [0, 1.05], color="#999", lw=1.0, label="achieved = predicted")
+    ax.axvline(gate, color="#c44", ls=":", lw=1.0)
+    ax.axhline(gate, color="#c44", ls=":", lw=1.0, label=f"gate (σ/prior σ = {gate:g})")
+    ax.scatter(x[agree], y[agree], s=18, color=FORWARD, label="verdicts agree")
+    if (~agree).any():
+        ax.scatter(x[~agree], y[~agree], s=28, marker="x", color="#c44", label="verdicts differ")
+    for xi, yi, name, _ in pts:
+        if xi <= gate or yi <= gate:
+            ax.annotate(name, (xi, yi), fontsize=7, xytext=(3, 2), textcoords="offset points")
+    ax.set_xlim(0, 1.05)
+    ax.set_ylim(0, 1.05)
+    ax.set_xlabel("predicted σ / prior σ (bins500 plan) [-]")
+    ax.set_ylabel("achieved posterior σ / prior σ [-]")
+    ax.set_title(f"Predicted against achieved σ ({int(agree.sum())} of {len(pts)} verdicts agree)")
+    ax.grid(alpha=0.3)
+    _legend(ax, loc="lower right")

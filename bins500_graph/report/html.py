@@ -461,6 +461,11 @@ def build_page(data: rd.RunData, *, started_s: float | None = None) -> tuple[str
         if any(r.get("predicted_sd") is not None for r in crows):
             # calibrate --plan: the planner's prediction beside the achieved posterior (docs/calibration-planning.md)
             parts.append("<p>Predicted (bins500 plan of this route) against achieved posterior σ.</p>")
+            gate = float((data.summary.get("observability_rule") or {}).get("max_sd_ratio", 0.5))
+            page.figure(parts, "predicted_vs_achieved", (6.0, 5.0),
+                        lambda fig: fg.plot_predicted_vs_achieved(fig.add_subplot(1, 1, 1), crows, gate),
+                        "The plan's predicted σ against the σ calibrate achieved on the drive, both over the prior "
+                        "σ; dotted: the observability gate.")
             cols[4:4] = [("posterior_sd", "achieved posterior σ"), ("predicted_sd", "predicted σ (plan)"),
                          ("predicted_observable", "predicted observable")]
         parts.append(html_table(crows, cols, left=("parameter", "reason")))

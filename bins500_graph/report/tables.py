@@ -33,7 +33,8 @@ def calibration_rows(data: RunData) -> tuple[str, list[dict[str, Any]]]:
                          "sd": entry.get("sd"), "truth": entry.get("truth", truth.get(name)),
                          "observable": entry.get("observable"), "reason": entry.get("reason", ""),
                          "posterior_sd": entry.get("posterior_sd"), "predicted_sd": entry.get("predicted_sd"),
-                         "predicted_observable": entry.get("predicted_observable")})
+                         "predicted_observable": entry.get("predicted_observable"),
+                         "sd_ratio": entry.get("sd_ratio")})
         return "calibrate", rows
     final = data.forward_info.get("final_sensor_errors") or data.summary.get("sensor_errors") or {}
     factory = {}
