@@ -169,3 +169,21 @@ def test_plan_command_exit_code_on_a_bad_csv(tmp_path):
     lines = [ln for ln in p.stderr.splitlines() if ln.strip()]
     assert len(lines) == 1 and str(path) in lines[0] and "not strictly increasing" in lines[0]
     assert not (tmp_path / "run" / "summary.json").exists()
+
+
+def test_local_csv_through_the_command_with_an_origin(tmp_path):
+    """north/east/up rows placed at --origin (a stop, then 60 s at 5 m/s to the east): the route starts at
+    the origin, moves east and aligns during the stop; a malformed --origin is refused (exit 2)."""
+    t = np.arange(0.0, 120.0, 0.5)
+    east = np.where(t < 60.0, 0.0, 5.0 * (t - 60.0) ** 2 / 20.0)
+    east = np.where(t > 70.0, 5.0 * 10.0 / 2.0 + 5.0 * (t - 70.0), east)  # 0.5 m/s^2 to 5 m/s, then cruise
+    pd.DataFrame({"time_s": t, "north_m": 0.0, "east_m": east, "up_m": 0.0}).to_csv(tmp_path / "r.csv", index=False)
+    cli = [sys.executable, "-m", "bins500_graph.cli.app", "plan", str(tmp_path / "r.csv"), "--calib",
+           str(demo_factory_path()), "--no-manoeuvres"]
+    p = subprocess.run(cli + ["--origin", "10,20,5", "--out", str(tmp_path / "run")], capture_output=True, text=True)
+    assert p.returncode == 0, p.stderr
+    csv = read_valid_summary(tmp_path / "run")["route"]["csv"]
+    np.testing.assert_allclose(csv["origin_lla_deg"], [10.0, 20.0, 5.0], atol=1e-6)
+    assert csv["align_s"] == pytest.approx(60.0, abs=1.5) and csv["max_speed_mps"] == pytest.approx(5.0, abs=0.05)
+    p = subprocess.run(cli + ["--origin", "10,20", "--out", str(tmp_path / "bad")], capture_output=True, text=True)
+    assert p.returncode == 2 and "--origin" in p.stderr

@@ -82,7 +82,7 @@ def route_from_csv(path, *, imu_rate_hz: float = DEFAULT_PLAN_IMU_RATE_HZ, seed:
     rp = route_profile(table)
     rec = simulate_route(rp.profile, imu_rate_hz=imu_rate_hz, seed=seed, sensor=sensor, origin_lla_deg=rp.origin_lla_deg)
     tr = rec.truth
-    info = dict(rp.info, max_deviation_m=deviation_m(table, tr["lat"].to_numpy(float), tr["lon"].to_numpy(float),
+    info = dict(rp.info, origin_lla_deg=list(rp.origin_lla_deg), max_deviation_m=deviation_m(table, tr["lat"].to_numpy(float), tr["lon"].to_numpy(float),
                                                      tr.index.to_numpy(float)))
     if info["max_deviation_m"] > 10.0:
         log.warning("%s: the smoothed route strays up to %.1f m from the CSV's positions (positions too "
