@@ -12,6 +12,7 @@ gtsam = pytest.importorskip("gtsam")
 
 from bins500_graph.base import earth  # noqa: E402
 from bins500_graph.base.errors import Bins500Error  # noqa: E402
+from bins500_graph.base.transform import rpy_to_R  # noqa: E402
 from bins500_graph.calibration.file import demo_factory_path, load_demo_factory  # noqa: E402
 from bins500_graph.calibration.planner import plan_route, route_from_csv, simulate_route  # noqa: E402
 from bins500_graph.config import load_config  # noqa: E402
@@ -21,16 +22,22 @@ from conftest import read_valid_summary  # noqa: E402
 pytestmark = pytest.mark.xdist_group("plan")
 
 # the CSV route's predicted sds against the profile's, largest deviation measured: figure8 (course) 0.4 %,
-# hills (local frame) 0.9 %, straight 1.1 %, spin (heading column) 2.0 %; the bound is the brief's "a few %"
+# hills (local frame) 0.9 %, straight 1.1 %, spin (heading column) 1.6 %; the bound is the brief's "a few %"
 SD_REL_TOL = 0.03
 
 
 def truth_csv(rec, path, *, local: bool = False, heading: bool = False, t_offset_s: float = 1000.0):
-    """The simulator's truth trajectory as a route CSV (times shifted: any start is allowed)."""
+    """The simulator's truth trajectory as a route CSV (times shifted: any start is allowed): the path of
+    the vehicle's reference point (the truth is the IMU origin's; the reference point is its lever away)."""
     tr = rec.truth
     t = tr.index.to_numpy(float)
     df = pd.DataFrame({"time_s": t + t_offset_s})
     lat, lon, h = tr["lat"].to_numpy(), tr["lon"].to_numpy(), tr["h"].to_numpy()
+    ref_b = rec.meta.installation.lever_imu_to_vehicle_ref_b
+    if ref_b is not None:
+        d_n = rpy_to_R(tr["roll"].to_numpy(), tr["pitch"].to_numpy(), tr["heading"].to_numpy()) @ np.asarray(ref_b)
+        r_m, r_n = earth.radii(lat)
+        lat, lon, h = (lat + d_n[:, 0] / (r_m + h), lon + d_n[:, 1] / ((r_n + h) * np.cos(lat)), h - d_n[:, 2])
     if local:
         # the curvilinear frame at the first row (the format's definition of north_m/east_m/up_m)
         r_m, r_n = earth.radii(lat[0])

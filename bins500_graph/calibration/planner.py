@@ -82,8 +82,17 @@ def route_from_csv(path, *, imu_rate_hz: float = DEFAULT_PLAN_IMU_RATE_HZ, seed:
     rp = route_profile(table)
     rec = simulate_route(rp.profile, imu_rate_hz=imu_rate_hz, seed=seed, sensor=sensor, origin_lla_deg=rp.origin_lla_deg)
     tr = rec.truth
-    info = dict(rp.info, origin_lla_deg=list(rp.origin_lla_deg), max_deviation_m=deviation_m(table, tr["lat"].to_numpy(float), tr["lon"].to_numpy(float),
-                                                     tr.index.to_numpy(float)))
+    lat, lon, h = (tr[c].to_numpy(float) for c in ("lat", "lon", "h"))
+    ref_b = rec.meta.installation.lever_imu_to_vehicle_ref_b
+    if ref_b is not None:  # the CSV is the path of the vehicle's reference point, the truth the IMU origin's
+        from bins500_graph.base import earth
+        from bins500_graph.base.transform import rpy_to_R
+
+        d_n = rpy_to_R(*(tr[c].to_numpy(float) for c in ("roll", "pitch", "heading"))) @ np.asarray(ref_b, float)
+        r_m, r_n = earth.radii(lat)
+        lat, lon = lat + d_n[:, 0] / (r_m + h), lon + d_n[:, 1] / ((r_n + h) * np.cos(lat))
+    info = dict(rp.info, origin_lla_deg=list(rp.origin_lla_deg),
+                max_deviation_m=deviation_m(table, lat, lon, tr.index.to_numpy(float)))
     if info["max_deviation_m"] > 10.0:
         log.warning("%s: the smoothed route strays up to %.1f m from the CSV's positions (positions too "
                     "coarse for the motion)", path, info["max_deviation_m"])

@@ -27,9 +27,10 @@ Steps (SI inside):
 4. speed (zero below :data:`STANDSTILL_SPEED_MPS`), heading and pitch smoothed again by the same
    spline: the controls with their exact derivatives (heading rate, its rate for the body roll).
 
-The trajectory is then the simulator's: the vehicle moves along its x axis (no sideslip) with that
-speed, heading and pitch, and its position is the integral of that velocity from the route's first
-point.  :func:`route_profile` reports how far it strays from the CSV's positions
+The trajectory is then the simulator's: the vehicle (its reference point, the preset's
+``lever_imu_to_vehicle_ref_m`` from the IMU; a preset without one: the IMU origin) moves along its x
+axis (no sideslip) with that speed, heading and pitch, and its position is the integral of that
+velocity from the route's first point: the CSV's rows are the path of that reference point.  :func:`route_profile` reports how far it strays from the CSV's positions
 (``max_deviation_m``): the integral of the smoothing's velocity error.
 
 Format (``docs/calibration-planning.md``): a header row; ``time_s`` (strictly increasing, any start)
@@ -191,7 +192,20 @@ class _Control:
 
     def __init__(self, spline: BSpline, t_end_s: float, kind: str, offset: float = 0.0):
         self.s, self.d1, self.d2 = spline, spline.derivative(1), spline.derivative(2)
+        self.d3 = spline.derivative(3)
         self.t_end_s, self.kind, self.offset = float(t_end_s), kind, float(offset)
+
+    def second_derivative(self, t_s):
+        """Second time derivative of the control's value (``RampSignal.second_derivative``): of the
+        speed rate or the heading rate the spline's third derivative (piecewise constant), of the pitch its
+        second."""
+        t = np.asarray(t_s, float)
+        tc = np.clip(t, 0.0, self.t_end_s)
+        inside = (t >= 0.0) & (t <= self.t_end_s)
+        d = self.d2(tc) if self.kind == "pitch" else self.d3(tc)
+        if self.kind == "speed":
+            inside = inside & (self.s(tc) > 0.0)
+        return np.where(inside, d, 0.0)
 
     def evaluate(self, t_s):
         t = np.asarray(t_s, float)
