@@ -6,6 +6,8 @@ Jacobians of every new measurement kind in both error models against finite diff
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -14,7 +16,7 @@ from bins500_graph.config.filter import FilterSettings
 from bins500_graph.filter.driver import ERROR_MODELS
 from bins500_graph.filter.protocol import NonHolonomic, OdometerSpeed, ZeroAngularRate
 
-AIDING = ("mount", "odo")
+AIDING = ("mount", "odo", "lever")
 R_VB = rpy_to_R(0.01, -0.12, 0.09)  # a mounting with a few degrees of boresight (as the rtklib drive's)
 LEVER_REF_B = np.array([-1.3, 0.1, 0.6])
 OMEGA_B = np.array([0.02, -0.03, 0.25])  # a turn [rad/s]
@@ -34,6 +36,7 @@ def _moving_model(name: str, state_set: str = "scale21", heading: float = 0.6):
     model.k = 20
     model.comp.mount = np.array([0.004, -0.006])
     model.comp.odo_scale = 0.012
+    model.comp.ref_lever = np.array([0.05, -0.02, 0.1])  # the estimated correction of the reference point [m]
     return model
 
 
@@ -308,3 +311,27 @@ def test_smoother_takes_the_land_factors_and_flags_the_standstills(drive_factory
     lateral_ref = v_v[:, 1] + yaw_rate * l_v[0]
     moving = v_v[:, 0] > 3.0
     assert np.sqrt(np.mean(lateral_ref[moving] ** 2)) < 0.05
+
+
+def test_unknown_reference_point_is_estimated(drive_factory):
+    """A land drive whose recording does not give the vehicle reference point (a user's installation file
+    without ``vehicle_ref``): the filter estimates the lever arm from the IMU to it (``lever`` states, prior
+    2 m), and the yaw-rate term of the lateral velocity makes its forward component observable.  Simulator
+    truth: the preset's -1.3 m (rear axle behind the IMU)."""
+    from bins500_graph.filter.forward import run_forward
+
+    rec = drive_factory("demo", duration_s=480.0, align_s=30.0, imu_rate_hz=100.0, seed=1)
+    inst = rec.meta.installation
+    truth = np.asarray(inst.lever_imu_to_vehicle_ref_b, float)
+    unknown = dataclasses.replace(rec, meta=dataclasses.replace(
+        rec.meta, installation=dataclasses.replace(inst, lever_imu_to_vehicle_ref_b=None)))
+    res = run_forward(unknown, None)
+    land = res.info["land_aiding"]
+    assert land["reference_point_estimated"] and "lever" in land["state_blocks"]
+    se = res.sensor_errors
+    est = np.array([se[f"ref_lever_{a}"].iloc[-1] for a in "xyz"])
+    sd = np.array([se[f"sd_ref_lever_{a}"].iloc[-1] for a in "xyz"])
+    # measured 2026-12-18: x -1.298 +- 0.036 m (truth -1.3); y and z stay near their prior (1.08 m: a car
+    # hardly rolls or pitches)
+    assert sd[0] < 0.1 and abs(est[0] - truth[0]) < 3.0 * sd[0], (est, sd)
+    assert np.all(np.abs(est - truth) < 3.0 * sd), (est, sd, truth)

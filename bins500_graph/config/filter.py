@@ -245,7 +245,9 @@ class NhcSettings:
     rate_hz: float  # updates per second [Hz]
     sd_lateral_mps: float
     sd_vertical_mps: float
-    unknown_ref_lever_m: float  # reference point unknown: sigma widened by |omega x| this lever [m]
+    unknown_ref_lever_m: float  # reference point unknown: the prior sigma of its lever states, or the sigma
+    # widened by |omega x| this lever [m] without them
+    reference_point_states: bool  # reference point unknown: its lever arm as three states
     min_speed_mps: float
     min_distance_m: float
     max_yaw_rate_rps: float  # [rad/s]
@@ -259,6 +261,7 @@ class NhcSettings:
     def from_section(cls, n: Mapping[str, Any]) -> "NhcSettings":
         return cls(enabled=switch(n["enabled"]), rate_hz=float(n["rate_hz"]), sd_lateral_mps=float(n["sd_lateral_mps"]),
                    sd_vertical_mps=float(n["sd_vertical_mps"]), unknown_ref_lever_m=float(n["unknown_ref_lever_m"]),
+                   reference_point_states=bool(n["reference_point_states"]),
                    min_speed_mps=float(n["min_speed_mps"]), min_distance_m=float(n["min_distance_m"]),
                    max_yaw_rate_rps=n["max_yaw_rate_dps"] * DEG_TO_RAD,
                    max_lateral_accel_mps2=float(n["max_lateral_accel_mps2"]),

@@ -13,7 +13,8 @@ sensitivity).  A new measurement kind gets epochs by adding a kind code and its 
 ``nhc`` (``rate_hz``)
     the non-holonomic constraint, where the recording's ``installation.vehicle`` is ``land`` (``auto``):
     zero lateral and vertical velocity of the vehicle reference point, through the mounting estimate and
-    the lever arm ``lever_imu_to_vehicle_ref_b`` (unknown: the IMU origin with the sigma widened by
+    the lever arm ``lever_imu_to_vehicle_ref_b`` (unknown: estimated as the ``lever`` states, prior sigma
+    ``unknown_ref_lever_m``; with ``reference_point_states`` off the IMU origin with the sigma widened by
     ``|omega| unknown_ref_lever_m``); physical gates before the robust gate: slower than
     ``min_speed_mps``, the first ``min_distance_m``, reversing, a yaw rate or centripetal acceleration
     beyond a skid's;
@@ -122,6 +123,8 @@ class LandAiding:
         self.nhc_on = _use(st.nhc.enabled, inst.vehicle == "land")
         self.odo_on = _use(st.odometer.enabled, odo is not None and len(odo) > 0) and odo is not None and len(odo) > 0
         self.still_on = bool(st.standstill.enabled) and len(imu.standstills) > 0
+        # the reference point unknown: its lever arm estimated (the constraint and the odometer both use it)
+        self.lever_states = (self.nhc_on or self.odo_on) and not self.ref_known and st.nhc.reference_point_states
         self.odo_t = odo.index.to_numpy(float) if self.odo_on else np.zeros(0)
         self.odo_speed = odo["speed_mps"].to_numpy(float) if self.odo_on else np.zeros(0)
         if self.odo_on:
@@ -147,6 +150,8 @@ class LandAiding:
             out.append("mount")
         if self.odo_on and self.st.odometer.scale_state:
             out.append("odo")
+        if self.lever_states:
+            out.append("lever")
         return tuple(out)
 
     def schedule(self, gnss_t: np.ndarray, gnss_idx: np.ndarray, t_from: float, t_end: float) -> Epochs:
@@ -221,7 +226,7 @@ class LandAiding:
             self._count(f"nhc_gated_{gate}")
             return False
         sd = np.array([n.sd_lateral_mps, n.sd_vertical_mps])
-        if not self.ref_known:
+        if not self.ref_known and not self.lever_states:
             sd = np.hypot(sd, float(np.linalg.norm(omega_b)) * n.unknown_ref_lever_m)
         used = update(model, updater, monitor, recorder, t_s, NonHolonomic(self.R_vb, self.lever_b, omega_b, sd),
                       use_robust, clock)
@@ -276,6 +281,7 @@ class LandAiding:
     def info(self) -> dict:
         """``info["land_aiding"]``: what was on and the update counts."""
         return {"vehicle": self.vehicle, "nhc": self.nhc_on, "odometer": self.odo_on, "standstill": self.still_on,
-                "reference_point_known": self.ref_known, "lever_imu_to_vehicle_ref_b_m": self.lever_b.tolist(),
+                "reference_point_known": self.ref_known, "reference_point_estimated": bool(self.lever_states),
+                "lever_imu_to_vehicle_ref_b_m": self.lever_b.tolist(),
                 "state_blocks": list(self.blocks), "standstills_detected": int(len(self.segments)),
                 "standstills_used": int(len(self.used_segments)), "counts": dict(sorted(self.counts.items()))}

@@ -73,6 +73,8 @@ def human_name(name: str) -> tuple[str, float]:
     """Flat human-unit name and the SI -> human factor of a compensation component."""
     if name.startswith("mount"):
         return name + "_deg", RAD_TO_DEG
+    if name.startswith("ref_lever"):
+        return name + "_m", 1.0
     if name.startswith("gyro_bias"):
         return name + "_dph", RPS_TO_DPH
     if name.startswith("accel_bias"):
@@ -98,6 +100,9 @@ def state_of_comp(lay: StateLayout) -> dict[str, int]:
         out["mount_pitch"], out["mount_yaw"] = lay["mount"].start, lay["mount"].start + 1
     if lay.has("odo"):
         out["odometer_scale"] = lay["odo"].start
+    if lay.has("lever"):
+        for a, ax in enumerate("xyz"):
+            out[f"ref_lever_{ax}"] = lay["lever"].start + a
     return out
 
 

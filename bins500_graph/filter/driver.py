@@ -130,7 +130,7 @@ class ForwardRun:
                          lever_b=np.asarray(installation.lever_imu_to_ant_b, float),
                          R_vb=np.asarray(installation.R_vb, float),
                          sensor_sd=sensor_prior_sd(model.ned_layout, st.prior, cal, st.nhc.mount_sd_rad,
-                                                   st.odometer.scale_sd), t_start=float(t[0] - dt[0]),
+                                                   st.odometer.scale_sd, st.nhc.unknown_ref_lever_m), t_start=float(t[0] - dt[0]),
                          recorder=Recorder(), info=info, imu=imu)
         robust = st.robust
         monitor = ConsistencyMonitor(robust.monitor_window, robust.monitor_threshold)

@@ -146,11 +146,13 @@ def fill_Qc_velocity_and_sensors(Qc, vel, index, mg_pairs, ma_pairs, drift):
 # the compensation in force (closed loop)
 
 #: compensation components in the order of :meth:`Compensation.vector` (misalignments in MISALIGN_PAIRS order),
-#: then the land-vehicle estimates: the mounting corrections [rad] and the odometer scale-factor error
+#: then the land-vehicle estimates: the mounting corrections [rad], the odometer scale-factor error and the
+#: correction of the lever arm to the vehicle reference point [m, IMU axes]
 COMP_NAMES = tuple([f"gyro_bias_{a}" for a in "xyz"] + [f"accel_bias_{a}" for a in "xyz"]
                    + [f"gyro_scale_{a}" for a in "xyz"] + [f"accel_scale_{a}" for a in "xyz"]
                    + [f"gyro_misalign_{m}" for m in MISALIGN_NAMES] + [f"accel_misalign_{m}" for m in MISALIGN_NAMES]
-                   + ["mount_pitch", "mount_yaw", "odometer_scale"])
+                   + ["mount_pitch", "mount_yaw", "odometer_scale"]
+                   + [f"ref_lever_{a}" for a in "xyz"])
 
 
 @dataclass
@@ -159,7 +161,8 @@ class Compensation:
     scale/misalignment matrices ``E_g``, ``E_a`` (3, 3) of ``raw = (I + E) u + b``; the land-vehicle
     estimates: ``mount`` (2,) [rad], the mounting correction (pitch, yaw about the vehicle's y, z axes) of
     the recorded ``R_vb`` (:meth:`R_vb`), and ``odo_scale``, the odometer scale-factor error
-    (``speed = (1 + odo_scale) v_ref``)."""
+    (``speed = (1 + odo_scale) v_ref``), and ``ref_lever`` (3,) [m], the correction added to the recorded lever
+    arm from the IMU origin to the vehicle reference point (IMU axes; :meth:`lever_b`)."""
 
     b_g: np.ndarray = field(default_factory=lambda: np.zeros(3))
     b_a: np.ndarray = field(default_factory=lambda: np.zeros(3))
@@ -167,25 +170,31 @@ class Compensation:
     E_a: np.ndarray = field(default_factory=lambda: np.zeros((3, 3)))
     mount: np.ndarray = field(default_factory=lambda: np.zeros(2))
     odo_scale: float = 0.0
+    ref_lever: np.ndarray = field(default_factory=lambda: np.zeros(3))
 
     def copy(self) -> "Compensation":
         return replace(self, b_g=self.b_g.copy(), b_a=self.b_a.copy(), E_g=self.E_g.copy(), E_a=self.E_a.copy(),
-                       mount=self.mount.copy())
+                       mount=self.mount.copy(), ref_lever=self.ref_lever.copy())
 
     def R_vb(self, R_vb_recorded: np.ndarray) -> np.ndarray:
         """The estimated IMU-to-vehicle rotation ``Exp([0, pitch, yaw]) R_vb_recorded`` (3, 3)."""
         return mounted_R_vb(np.asarray(R_vb_recorded, float), float(self.mount[0]), float(self.mount[1]))
+
+    def lever_b(self, lever_recorded_b: np.ndarray) -> np.ndarray:
+        """The estimated lever arm to the vehicle reference point: the recorded one plus ``ref_lever`` (3,) [m]."""
+        return np.asarray(lever_recorded_b, float) + self.ref_lever
 
     def inverses(self) -> tuple[np.ndarray, np.ndarray]:
         """``(A_g, A_a) = ((I + E_g)^-1, (I + E_a)^-1)`` (3, 3) for the kernels."""
         return np.linalg.inv(np.eye(3) + self.E_g), np.linalg.inv(np.eye(3) + self.E_a)
 
     def vector(self) -> np.ndarray:
-        """bg(3), ba(3), sg(3), sa(3), mg(6), ma(6), mount(2), odometer scale(1) in SI (:data:`COMP_NAMES`)."""
+        """bg(3), ba(3), sg(3), sa(3), mg(6), ma(6), mount(2), odometer scale(1), reference lever(3) in SI
+        (:data:`COMP_NAMES`)."""
         mg = [self.E_g[i, j] for i, j in MISALIGN_PAIRS]
         ma = [self.E_a[i, j] for i, j in MISALIGN_PAIRS]
         return np.concatenate([self.b_g, self.b_a, np.diag(self.E_g), np.diag(self.E_a), mg, ma, self.mount,
-                               [self.odo_scale]])
+                               [self.odo_scale], self.ref_lever])
 
     def inject(self, dx: np.ndarray, lay: StateLayout) -> None:
         """Add the residual sensor errors of a correction ``dx`` (n,) in layout ``lay``."""
@@ -202,13 +211,15 @@ class Compensation:
             self.mount = self.mount + dx[lay["mount"]]
         if lay.has("odo"):
             self.odo_scale = float(self.odo_scale + dx[lay["odo"]][0])
+        if lay.has("lever"):
+            self.ref_lever = self.ref_lever + dx[lay["lever"]]
 
 
 def sensor_prior_sd(lay: StateLayout, prior: PriorSettings, cal: Calibration, mount_sd_rad: float = 0.0,
-                    odometer_scale_sd: float = 0.0) -> np.ndarray:
+                    odometer_scale_sd: float = 0.0, ref_lever_sd_m: float = 0.0) -> np.ndarray:
     """Initial sigma (n,) of the sensor blocks of ``lay`` (SI; the navigation part zero): the
     calibration file's sigmas where present and ``prior.use_calibration_sd``, else the configuration's;
-    the land-vehicle blocks (where ``lay`` has them) ``mount_sd_rad`` and ``odometer_scale_sd``."""
+    the land-vehicle blocks (where ``lay`` has them) ``mount_sd_rad``, ``odometer_scale_sd`` and ``ref_lever_sd_m``."""
     use = prior.use_calibration_sd and bool(cal.sd)
 
     def pick(name: str, default: float, to_si: float) -> float:
@@ -232,4 +243,6 @@ def sensor_prior_sd(lay: StateLayout, prior: PriorSettings, cal: Calibration, mo
         sd[lay["mount"]] = mount_sd_rad
     if lay.has("odo"):
         sd[lay["odo"]] = odometer_scale_sd
+    if lay.has("lever"):
+        sd[lay["lever"]] = ref_lever_sd_m
     return sd

@@ -15,6 +15,9 @@ The error state is addressed by name, never by bare offsets.  Blocks (all 3-vect
 ``mount``  residual mounting angles of ``R_vb`` (2: pitch, yaw about the vehicle's y and z axes) [rad]:
           ``R_vb,true = Exp([0, pitch, yaw]) R_vb,estimated`` (the non-holonomic constraint's boresight).
 ``odo``    residual odometer scale-factor error (1, dimensionless): ``speed = (1 + k) v_ref``.
+``lever``  residual lever arm from the IMU origin to the vehicle reference point, IMU axes [m], true minus
+          estimated: where the recording does not give the reference point (the constraint's lateral
+          velocity ``omega x l`` in turns tells it).
 
 Sensor blocks hold the *remaining* sensor error (the model ``raw = (I + E) u + b`` of
 :mod:`bins500_graph.calibration.model`, residual after the compensation already applied): the filter
@@ -33,7 +36,7 @@ without misalignments"):
 ``full33``          33    scale21 + all 12 misalignments (every calibration parameter but the thermal ones)
 ==================  ====  =====================================================================
 
-The land-vehicle blocks ``mount`` and ``odo`` (the ``aiding`` of :func:`layout`) follow the sensor blocks
+The land-vehicle blocks ``mount``, ``odo`` and ``lever`` (the ``aiding`` of :func:`layout`) follow the sensor blocks
 of any state set, only where the run uses the constraint or the odometer (``docs/land-vehicle-aiding.md``).
 
 References
@@ -59,7 +62,7 @@ NAV_ERROR_SIZE = 9
 ATT_DOWN = 8  # the down attitude error phi_d (minus the heading error) in those coordinates
 Z_MISALIGN = ("xz", "yz", "zx", "zy")
 #: the land-vehicle augmentation: block name -> component labels
-AIDING_BLOCKS = {"mount": ("pitch", "yaw"), "odo": ("scale",)}
+AIDING_BLOCKS = {"mount": ("pitch", "yaw"), "odo": ("scale",), "lever": ("x", "y", "z")}
 
 STATE_SETS: dict[str, dict[str, tuple[str, ...]]] = {
     "nav15": {"scale": (), "mg": (), "ma": ()},

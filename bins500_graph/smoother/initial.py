@@ -9,7 +9,8 @@ from bins500_graph.base.errors import Bins500Error
 from bins500_graph.base.tables import NAV_COLUMNS
 from bins500_graph.calibration.model import AXIS_NAMES, TRIADS
 
-LAND_COLUMNS = ("mount_pitch", "mount_yaw", "odometer_scale")  # [rad], [rad], [-]
+LAND_COLUMNS = ("mount_pitch", "mount_yaw", "odometer_scale",  # [rad], [-]
+                "ref_lever_x", "ref_lever_y", "ref_lever_z", "sd_ref_lever_x", "sd_ref_lever_y", "sd_ref_lever_z")  # [m]
 
 
 def forward_initial(forward) -> pd.DataFrame:

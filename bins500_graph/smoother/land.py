@@ -86,6 +86,14 @@ def add_land_factors(add: Callable[[Any, str], None], rec: Recording, imu: Clean
     lever_ref = inst.lever_imu_to_vehicle_ref_b
     ref_known = lever_ref is not None
     lever_ref = np.zeros(3) if lever_ref is None else np.asarray(lever_ref, float)
+    # the reference point unknown: the forward run's estimate of its lever arm, the sigmas widened by
+    # |omega| times that estimate's sigma (else by |omega| unknown_ref_lever_m about the IMU origin)
+    lever_sd = None
+    if not ref_known and all(f"ref_lever_{a}" in initial.attrs for a in "xyz"):
+        lever_ref = np.array([initial.attrs[f"ref_lever_{a}"] for a in "xyz"], float)
+        lever_sd = float(np.sqrt(sum(initial.attrs.get(f"sd_ref_lever_{a}", 0.0) ** 2 for a in "xyz")))
+        if not np.all(np.isfinite(lever_ref)) or not np.isfinite(lever_sd):
+            lever_ref, lever_sd = np.zeros(3), None
     mount = np.array([initial.attrs.get("mount_pitch", 0.0), initial.attrs.get("mount_yaw", 0.0)], float)
     M = mounted(np.asarray(inst.R_vb, float), np.nan_to_num(mount))
     odo = rec.odometer
@@ -94,6 +102,7 @@ def add_land_factors(add: Callable[[Any, str], None], rec: Recording, imu: Clean
     odo_on = land.odometer and odo is not None and len(odo) > 0 and _switch(fo.enabled, True)
     still = imu.standstills if land.standstill and fz.enabled else imu.standstills.iloc[0:0]
     counts.update({"nhc": bool(nhc_on), "odometer": bool(odo_on), "mount_rad": mount.tolist(),
+                   "lever_imu_to_vehicle_ref_b_m": lever_ref.tolist(), "reference_point_known": bool(ref_known),
                    "odometer_scale": float(initial.attrs.get("odometer_scale", 0.0))})
     if not (nhc_on or odo_on or len(still)):
         return counts
@@ -115,7 +124,8 @@ def add_land_factors(add: Callable[[Any, str], None], rec: Recording, imu: Clean
         for k in np.flatnonzero(moving):
             sd = np.array([fn.sd_lateral_mps, fn.sd_vertical_mps])
             if not ref_known:
-                sd = np.hypot(sd, float(np.linalg.norm(omega_ib[k])) * fn.unknown_ref_lever_m)
+                lever_unc = fn.unknown_ref_lever_m if lever_sd is None else lever_sd
+                sd = np.hypot(sd, float(np.linalg.norm(omega_ib[k])) * lever_unc)
             noise = _huber(gtsam.noiseModel.Diagonal.Sigmas(sd), threshold)
             add(make_land_velocity_factor("nhc", KEYS_PER_KEYFRAME * k, KEYS_PER_KEYFRAME * k + 1, M, lever_ref,
                                           omega_eb[k], noise), "nhc")

@@ -97,8 +97,11 @@ nhc:                                 # non-holonomic constraint of land vehicles
                                      # (and cost 0.7 ms each: 10 Hz made the demo's forward run 3.5x slower)
   sd_lateral_mps: 0.1                # 1-sigma of the lateral velocity (tyre slip, vibration) [m/s]
   sd_vertical_mps: 0.1               # 1-sigma of the vertical velocity (suspension, road) [m/s]
-  unknown_ref_lever_m: 2.0           # reference point unknown: the IMU origin, the sigmas widened by
-                                     # |omega x| this lever (e.g. 0.5 m/s at 15 deg/s) [m]
+  unknown_ref_lever_m: 2.0           # reference point unknown: the prior 1-sigma of its lever-arm states
+                                     # (reference_point_states), else the IMU origin with the sigmas widened
+                                     # by |omega x| this lever (e.g. 0.5 m/s at 15 deg/s) [m]
+  reference_point_states: true       # reference point unknown: estimate the lever arm from the IMU to it
+                                     # (3 states, IMU axes; the lateral velocity omega x l in turns shows it)
   min_speed_mps: 1.0                 # slower: no update (stops are the standstill detector's) [m/s]
   min_distance_m: 5.0                # the first metres after the navigation start: no update [m]
   max_yaw_rate_dps: 90.0             # faster yaw (a skid or spin): no update [deg/s]

@@ -113,7 +113,7 @@ def vehicle_velocity_kernel(nav, R_vb, lever_b, omega_ib_b, n, i_vel, i_att, i_b
         for r in range(3):
             H[r, i_mount] = S[r, 1]
             H[r, i_mount + 1] = S[r, 2]
-    return v_v, H
+    return v_v, H, omega_nb_b
 
 
 def vehicle_velocity_rows(model: ModelBase, R_vb_recorded: np.ndarray, lever_b: np.ndarray,
@@ -123,12 +123,17 @@ def vehicle_velocity_rows(model: ModelBase, R_vb_recorded: np.ndarray, lever_b: 
 
     ``vel``: ``R_vn``; ``att``: ``-R_vn [v_n x]`` (``R_bn,c = R_bn (I + [phi x])``); ``bg``: ``-R_vb [l_b x]``
     (the compensated rate carries the residual bias); ``mount``: ``[v_v x]`` columns pitch, yaw
-    (``R_vb,true = Exp(mu) R_vb``)."""
+    (``R_vb,true = Exp(mu) R_vb``); ``lever``: ``-R_vb [omega_nb_b x]`` (``l_true = l + dl``; the lever in
+    force is the recorded ``lever_b`` plus ``Compensation.ref_lever``)."""
     lay = model.layout
     mount = model.comp.mount
     R_vb = mounted_R_vb(np.asarray(R_vb_recorded, float), float(mount[0]), float(mount[1]))
-    return vehicle_velocity_kernel(model.nav, R_vb, np.asarray(lever_b, float), np.asarray(omega_ib_b, float),
-                                   model.n, lay.start("vel"), lay.start("att"), lay.start("bg"), lay.start("mount"))
+    v_v, H, omega = vehicle_velocity_kernel(model.nav, R_vb, model.comp.lever_b(lever_b),
+                                            np.asarray(omega_ib_b, float), model.n, lay.start("vel"),
+                                            lay.start("att"), lay.start("bg"), lay.start("mount"))
+    if lay.has("lever"):
+        H[:, lay["lever"]] = -R_vb @ skew(omega)
+    return v_v, H
 
 
 def rows_nhc(model: ModelBase, obs: NonHolonomic) -> Rows:

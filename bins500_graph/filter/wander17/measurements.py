@@ -208,7 +208,7 @@ def vehicle_velocity_kernel(nav, R_vb, lever_b, omega_ib_b, n, i_vel, i_q0, i_q1
         for r in range(3):
             H[r, i_mount] = S[r, 1]
             H[r, i_mount + 1] = S[r, 2]
-    return v_v, H
+    return v_v, H, omega_eb_b
 
 
 def vehicle_velocity_rows(model: ModelBase, R_vb_recorded: np.ndarray, lever_b: np.ndarray,
@@ -216,13 +216,17 @@ def vehicle_velocity_rows(model: ModelBase, R_vb_recorded: np.ndarray, lever_b: 
     """``v_v = R_vb (R_bw v_w + omega_eb_b x l_b)`` (3,) [m/s] and its rows ``H`` (3, n): ``vel``: ``R_vb R_bw``;
     ``q0``, ``q1``: ``-R_vb R_bw`` times the rotation Jacobians of ``R_wb v_b`` at ``v_w``
     (``R_bw,c = R_bw (I + [eps1 x] - [(R_wb eps0) x])``); ``bg``: ``-R_vb [l_b x]``; ``mount``: ``[v_v x]``
-    columns pitch, yaw."""
+    columns pitch, yaw; ``lever``: ``-R_vb [omega_eb_b x]`` (the lever in force is the recorded ``lever_b``
+    plus ``Compensation.ref_lever``)."""
     lay = model.layout
     mount = model.comp.mount
     R_vb = mounted_R_vb(np.asarray(R_vb_recorded, float), float(mount[0]), float(mount[1]))
-    return vehicle_velocity_kernel(model.nav, R_vb, np.asarray(lever_b, float), np.asarray(omega_ib_b, float),
-                                   model.n, lay.start("vel"), lay.start("q0"), lay.start("q1"), lay.start("bg"),
-                                   lay.start("mount"))
+    v_v, H, omega = vehicle_velocity_kernel(model.nav, R_vb, model.comp.lever_b(lever_b),
+                                            np.asarray(omega_ib_b, float), model.n, lay.start("vel"),
+                                            lay.start("q0"), lay.start("q1"), lay.start("bg"), lay.start("mount"))
+    if lay.has("lever"):
+        H[:, lay["lever"]] = -R_vb @ skew3(omega)
+    return v_v, H
 
 
 def rows_nhc(model: ModelBase, obs: NonHolonomic) -> Rows:
