@@ -99,7 +99,10 @@ SIM_FILTER = {"state_set": "scale21",
               "prior": {"use_calibration_sd": False, "gyro_bias_sd_dph": 0.21, "accel_bias_sd_mg": 0.11,
                         "gyro_scale_sd_ppm": 220.0, "accel_scale_sd_ppm": 110.0},
               "init_truth": {"pos_sd_m": 0.01, "vel_sd_mps": 0.005, "att_sd_deg": 0.005},
-              "gnss": {"use_velocity": False}}
+              "gnss": {"use_velocity": False},
+              # the same information as KF-GINS (no odometer given to it): our land aiding off except in the
+              # rows that say NHC
+              "nhc": {"enabled": False}, "standstill": {"enabled": False}}
 # the publisher's datasheet figures of the real drive's MEMS unit (rtklib_filter.yaml comments)
 DATASHEET_NOISE = {"gyro_arw_deg_rth": 0.228, "accel_vrw_mps_rth": 0.042}
 
@@ -274,6 +277,8 @@ def sim_drive(exe: Path, duration_s: float, rows: list, extra: dict) -> None:
     cfg = load_config(overrides={"filter": SIM_FILTER})
     cfg_vel = load_config(overrides={"filter": {**SIM_FILTER, "gnss": {"use_velocity": True}}})
     cfg_27 = load_config(overrides={"filter": {**SIM_FILTER, "state_set": "scale_misalign27"}})
+    cfg_nhc = load_config(overrides={"filter": {**SIM_FILTER, "nhc": {"enabled": "auto"},
+                                                "standstill": {"enabled": True}}})
     t0 = float(rec.imu.index[0])  # both start from truth at the end of the first IMU interval
     it = SIM_FILTER["init_truth"]
     init = kfgins.initial_state_from_truth(truth, t0, it["pos_sd_m"], it["vel_sd_mps"], np.radians(it["att_sd_deg"]))
@@ -290,7 +295,8 @@ def sim_drive(exe: Path, duration_s: float, rows: list, extra: dict) -> None:
                 init="truth")
 
     variants = [("KF-GINS", "truth", None), ("ours", "own alignment", cfg), ("ours", "truth", cfg),
-                ("ours, GNSS velocity too", "truth", cfg_vel), ("ours, scale_misalign27", "truth", cfg_27)]
+                ("ours, GNSS velocity too", "truth", cfg_vel), ("ours, scale_misalign27", "truth", cfg_27),
+                ("ours, NHC (our default for a land vehicle)", "own alignment", cfg_nhc)]
     results: dict = {}
     for name, start, c in variants:
         row = Row(drive="sim", filter=name, start=start)
@@ -356,12 +362,15 @@ REAL_VARIANTS = (  # ours on the real drive: name, config overrides on top of th
     ("ours, prefilter and robust gate off", {"prefilter": {"enabled": False},
                                              "filter": {"robust": {"enabled": False}}}),
     ("ours, GNSS velocity too", {"filter": {"gnss": {"use_velocity": True}}}),
+    ("ours, NHC (our default for a land vehicle)", {"filter": {"nhc": {"enabled": "auto"},
+                                                               "standstill": {"enabled": True}}}),
 )
 
 
 def _real_config(noise_name: str, overrides: dict) -> dict:
     over = {"prefilter": dict(overrides.get("prefilter", {})),
-            "filter": {"gnss": {"use_velocity": False}, **overrides.get("filter", {})}}
+            "filter": {"gnss": {"use_velocity": False}, "nhc": {"enabled": False}, "standstill": {"enabled": False},
+                       **overrides.get("filter", {})}}
     if "gnss" in overrides.get("filter", {}):
         over["filter"]["gnss"] = {"use_velocity": False, **overrides["filter"]["gnss"]}
     if noise_name == "datasheet":
