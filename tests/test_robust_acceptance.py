@@ -198,3 +198,8 @@ def test_default_configuration_on_a_low_cost_unit_is_never_locked_out(tmp_path):
     late = err.index > res.t_nav_start_s + 30.0
     assert np.all(np.isfinite(err.loc[late, "pos_h"]))
     assert err.loc[late, "pos_h"].max() < 1.0  # measured 0.24 m (300 s drive); locked out: 4.7 m
+    # a re-initialisation widens the sensor sigmas, not the land-vehicle blocks: the mounting stays within its
+    # prior (1 deg; widened like a sensor by 10^k it reached 1e9 x the prior and the rtklib drive diverged)
+    sd_mount = res.sensor_errors[["sd_mount_pitch", "sd_mount_yaw"]].to_numpy(float)
+    assert np.all(np.isfinite(sd_mount)) and np.all(sd_mount <= np.radians(1.0) * (1 + 1e-9)), sd_mount.max()
+    assert np.all(sd_mount[-1] > 1e-5), sd_mount[-1]

@@ -76,7 +76,9 @@ log = logging.getLogger(__name__)
 #: widest errors of a consumer MEMS unit (gyro bias 1 deg/s, accelerometer bias 50 mg, scale 2 %,
 #: misalignment 1 deg)
 SENSOR_SD_MAX = {"bg": np.radians(1.0), "ba": 50.0e-3 * 9.80665, "sg": 0.02, "sa": 0.02,
-                 "mg": np.radians(1.0), "ma": np.radians(1.0)}
+                 "mg": np.radians(1.0), "ma": np.radians(1.0),
+                 # the land-vehicle blocks are not what diverged: at most their priors (the floor below)
+                 "mount": 0.0, "odo": 0.0, "lever": 0.0}
 #: kinds of the lock-out watch
 WATCHED_KINDS = ("gnss_pos", "gnss_vel")
 #: exit code of a run that cannot go on (numerical failure, base.errors)
