@@ -202,3 +202,26 @@ def test_posterior_from_the_smoothers_marginals_equals_the_rebuilt_graphs(demo_s
     np.testing.assert_allclose(sd1, sd2, rtol=1e-4)
     np.testing.assert_allclose(c1 / np.outer(sd1, sd1), c2 / np.outer(sd2, sd2), atol=1e-4)
     np.testing.assert_allclose(np.sqrt(np.diag(c1))[6:] / sm.calibration["sd"].to_numpy(), 1.0, rtol=1e-12)
+
+
+def test_first_keyframe_block_from_the_smoothers_marginals_equals_the_rebuilt_graphs(demo_short):
+    """calibrate takes both blocks (mid-drive and first keyframe) from the smoother; the rebuild is the check."""
+    from bins500_graph.calibration.posterior import posterior_blocks, smoother_blocks
+    from bins500_graph.smoother import smooth
+    from bins500_graph.smoother.initial import forward_initial
+
+    rec, cfg, cal, imu, fwd = demo_short
+    sm = smooth(rec, imu, forward_initial(fwd), cfg, cal)
+    st = SmootherSettings.from_config(cfg)
+    n1, own = smoother_blocks(sm, st)
+    n2, rebuilt = posterior_blocks(rec, imu, sm, st, cal)
+    assert n1 == n2
+    for label in ("mid", "first"):
+        c1, c2 = own[label], rebuilt[label]
+        sd1, sd2 = np.sqrt(np.diag(c1)), np.sqrt(np.diag(c2))
+        # same tolerance as the mid-drive check above (measured 3e-6 there)
+        np.testing.assert_allclose(sd1, sd2, rtol=1e-4)
+        np.testing.assert_allclose(c1 / np.outer(sd1, sd1), c2 / np.outer(sd2, sd2), atol=1e-4)
+    assert not np.array_equal(own["first"], own["mid"])  # two keyframes (near-equal on a short drive)
+    sm.bias_calibration_covariance_first = None
+    assert smoother_blocks(sm, st) is None

@@ -63,7 +63,8 @@ from bins500_graph.base.units import MPS2_TO_MG, RPS_TO_DPH
 from bins500_graph.calibration.compose import compose_triad, refine_calibration
 from bins500_graph.calibration.model import Calibration
 from bins500_graph.calibration.observability import GatingRule, Verdict, every_verdict, gate
-from bins500_graph.calibration.posterior import BIAS_NAMES, BIAS_TO_HUMAN, bias_mean_sd, posterior_blocks
+from bins500_graph.calibration.posterior import (BIAS_NAMES, BIAS_TO_HUMAN, bias_mean_sd, posterior_blocks,
+                                                 smoother_blocks)
 from bins500_graph.config.smoother import SmootherPriorSettings, SmootherSettings
 from bins500_graph.calibration.file import PARAMETER_NAMES, flat_parameters, new_provenance
 from bins500_graph.config import load_config
@@ -180,7 +181,10 @@ def calibrate(rec: Recording, factory: Calibration, config: Mapping[str, Any] | 
 
     t0 = time.perf_counter()
     settings = SmootherSettings.from_config(cfg)
-    names, blocks = posterior_blocks(rec, imu, sm, settings, factory, gnss_mask=gnss_mask)
+    # the smoother's own marginals at its solution; the rebuild (second graph build) only without them
+    own = smoother_blocks(sm, settings)
+    names, blocks = own if own is not None else posterior_blocks(rec, imu, sm, settings, factory,
+                                                                 gnss_mask=gnss_mask)
     cov = blocks["mid"]
     timing["posterior"] = time.perf_counter() - t0
     co = settings.calibration_output

@@ -16,7 +16,8 @@ from bins500_graph.prefilter.stage import CleanImu
 from bins500_graph.smoother.calibration_state import CalibrationState
 from bins500_graph.smoother.covariance import ChainArrowSystem
 from bins500_graph.smoother.graph import build_graph
-from bins500_graph.smoother.solver import KeyLayout, whitened_system
+from bins500_graph.smoother.batch import BatchedLinearizer
+from bins500_graph.smoother.solver import KeyLayout
 
 log = logging.getLogger(__name__)
 
@@ -66,6 +67,25 @@ def joint_posterior(rec: Recording, imu: CleanImu, smoothed, settings: SmootherS
     return names, blocks["mid"]
 
 
+def smoother_blocks(smoothed, settings: SmootherSettings):
+    """``posterior_blocks``' ``mid`` and ``first`` blocks from the smoother's own marginals at its solution
+    (``SmoothedResult.bias_calibration_covariance[_first]``), in the unit of each name; None when the result
+    does not carry them (read back from a run folder, or run without covariance).  What calibrate uses: no
+    second graph build and linearisation."""
+    mid = getattr(smoothed, "bias_calibration_covariance", None)
+    first = getattr(smoothed, "bias_calibration_covariance_first", None)
+    if mid is None or first is None:
+        return None
+    names = tuple(smoothed.calibration.index)
+    cs = CalibrationState.select(settings.calibration_states, settings.calibration_custom)
+    if tuple(cs.names) != names or np.shape(mid) != (6 + len(names),) * 2 or np.shape(first) != np.shape(mid):
+        raise Bins500Error("joint posterior: the smoothed result's calibration states are not the settings'")
+    scale = np.concatenate([BIAS_TO_HUMAN, cs.to_human])
+    blocks = {label: np.asarray(c, float) * scale[:, None] * scale[None, :] for label, c in
+              (("mid", mid), ("first", first))}
+    return BIAS_NAMES + names, blocks
+
+
 def posterior_blocks(rec: Recording, imu: CleanImu, smoothed, settings: SmootherSettings,
                      calibration: Calibration, *, gnss_mask: np.ndarray | None = None,
                      values_initial: bool = False):
@@ -98,7 +118,8 @@ def posterior_blocks(rec: Recording, imu: CleanImu, smoothed, settings: Smoother
         if sg.calib_key is not None:
             values.update(sg.calib_key, np.asarray(smoothed.calibration["estimate_si"].to_numpy(float)))
     layout = KeyLayout.from_values(values)
-    A, _ = whitened_system(sg.graph, values, layout)
+    # the IMU and GNSS factors linearised in the smoother's compiled loops, not one Python callback each
+    A, _ = BatchedLinearizer(sg.graph, sg.keepalive, sg.batch).system(values, layout)
     marg = ChainArrowSystem(None, len(t_kf), nc, jacobian=A).marginals()
     perm = np.array([3, 4, 5, 0, 1, 2])  # gtsam bias [acc; gyro] -> [gyro; acc]
     scale = np.concatenate([BIAS_TO_HUMAN, cs.to_human])

@@ -66,6 +66,17 @@ def _whitened_residuals(factors, types, values, linearizer: BatchedLinearizer) -
         {"prior": np.concatenate(out["prior"])[:, None]} if "prior" in out else {})
 
 
+def _bias_calibration_block(K_k: np.ndarray, K_kc: np.ndarray | None, cov_c: np.ndarray, perm: np.ndarray):
+    """Joint covariance of keyframe ``k``'s biases (``perm`` of its 15 columns) and the calibration."""
+    n_c = cov_c.shape[0]
+    joint = np.zeros((6 + n_c, 6 + n_c))
+    joint[:6, :6] = K_k[np.ix_(perm, perm)]
+    if n_c:
+        cross = K_kc[perm]
+        joint[:6, 6:], joint[6:, :6], joint[6:, 6:] = cross, cross.T, cov_c
+    return joint
+
+
 SMOOTHER_FLAG_WEIGHT = 0.1  # a GNSS factor whose robust weight falls below this is flagged degraded
 SMOOTHER_FLAG_SIGMA = 5.0  # ... or whose whitened residual norm exceeds this
 SMOOTHER_IMU_FLAG_SIGMA = 8.0  # an IMU factor whose whitened residual norm (9 dof) exceeds this is flagged
@@ -229,7 +240,7 @@ def smooth_with_resolver(rec: Recording, imu: CleanImu, initial: pd.DataFrame, c
     sd_bias = np.full((N, 6), np.nan)
     cov_c = np.full((cs.size, cs.size), np.nan)
     regularised: dict[int, float] = {}
-    joint = None
+    joint = joint_first = None
     if settings.covariance:
         layout = KeyLayout.from_values(values)
         A, _ = linearizer.system(values, layout)
@@ -248,14 +259,10 @@ def smooth_with_resolver(rec: Recording, imu: CleanImu, initial: pd.DataFrame, c
         sd_b = np.sqrt(np.diagonal(Kc[:, 9:15, 9:15], axis1=1, axis2=2))  # [acc; gyro]
         sd_bias = np.concatenate([sd_b[:, 3:6], sd_b[:, 0:3]], axis=1)
         cov_c = marg.calibration
-        # the mid-drive keyframe's biases with the calibration (gtsam [acc; gyro] -> gyro first)
-        k = N // 2
+        # the mid-drive and the first keyframe's biases with the calibration (gtsam [acc; gyro] -> gyro first)
         perm = np.array([12, 13, 14, 9, 10, 11])
-        joint = np.zeros((6 + cs.size, 6 + cs.size))
-        joint[:6, :6] = Kc[k][np.ix_(perm, perm)]
-        if cs.size:
-            cross = marg.keyframe_calibration[k][perm]
-            joint[:6, 6:], joint[6:, :6], joint[6:, 6:] = cross, cross.T, cov_c
+        joint, joint_first = (_bias_calibration_block(Kc[k], marg.keyframe_calibration[k] if cs.size else None,
+                                                      cov_c, perm) for k in (N // 2, 0))
     timing["covariance_s"] = time.perf_counter() - t2
 
     index = pd.Index(sg.t_kf, name="t_s")
@@ -297,5 +304,5 @@ def smooth_with_resolver(rec: Recording, imu: CleanImu, initial: pd.DataFrame, c
              sol.final_error, sol.iterations, timing["total_s"])
     result = SmoothedResult(trajectory=traj, bias=bias_df, calibration=calib_df, calibration_covariance=cov_c,
                             residuals=resid, solver_log=pd.DataFrame(sol.log), info=info, flags=flags,
-                            bias_calibration_covariance=joint)
+                            bias_calibration_covariance=joint, bias_calibration_covariance_first=joint_first)
     return result, MaskedResolver(sg, linearizer, values, settings, t0_ns, len(rec.gnss))

@@ -100,6 +100,9 @@ class SmoothedResult:
         (:data:`BIAS_COLUMNS` order: gyro x/y/z, accel x/y/z) and the calibration corrections (the order
         of ``calibration.index``): what the calibration gate needs (``calibration.posterior``).  Not
         written by :meth:`save` (None after :meth:`load` and without covariance).
+    bias_calibration_covariance_first : (6 + n_c, 6 + n_c) ndarray or None
+        The same for the first keyframe, the one that carries the bias prior (the joint calibration's
+        per-drive information, ``calibration.joint``).  Not written by :meth:`save`.
     """
 
     trajectory: pd.DataFrame
@@ -111,6 +114,7 @@ class SmoothedResult:
     info: dict[str, Any] = field(default_factory=dict)
     flags: pd.DataFrame = field(default_factory=lambda: empty_flags())
     bias_calibration_covariance: np.ndarray | None = None
+    bias_calibration_covariance_first: np.ndarray | None = None
 
     def calibration_estimate(self) -> dict[str, float]:
         """``{name: correction}`` in the unit of each name."""

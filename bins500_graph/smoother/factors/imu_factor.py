@@ -144,8 +144,12 @@ class ImuFactorData:
     def evaluate(self, pose_i, vel_i, pose_j, vel_j, bias_vec, calib_vec, jac=True):
         """Residual and Jacobians at explicit values (arrays; see :func:`imu_residual`)."""
         x = np.ascontiguousarray(bias_vec if self.n_c == 0 else np.concatenate([bias_vec, calib_vec]))
-        return imu_residual(pose_i.rotation().matrix(), pose_i.translation(), vel_i,
-                            pose_j.rotation().matrix(), pose_j.translation(), vel_j,
+        # C-contiguous writable arrays (gtsam returns Fortran-ordered matrices and read-only vectors): the
+        # specialisation the batched linearizer compiles, not a second one
+        c = np.array
+        return imu_residual(c(pose_i.rotation().matrix(), order="C"), c(pose_i.translation(), order="C"),
+                            c(vel_i, float, order="C"), c(pose_j.rotation().matrix(), order="C"),
+                            c(pose_j.translation(), order="C"), c(vel_j, float, order="C"),
                             x, self.dR, self.dP, self.dV, self.J_R, self.J_P, self.J_V, self.T, self.G_v, self.G_p,
                             self.w, jac)
 
