@@ -116,12 +116,18 @@ def main() -> None:
     parser.add_argument("--imu-rate", type=float, default=1000.0)
     parser.add_argument("--outage", type=float, default=60.0)
     parser.add_argument("--period", type=float, default=180.0)
+    parser.add_argument("--keep", action="store_true",
+                        help="keep the rows of bench/out/scaling.json for durations not run now (a long drive "
+                             "measured in a second run); the table says which rows")
     parser.add_argument("--work", type=Path, default=Path(os.environ.get("TMPDIR", "/tmp")) / "bins500_bench_scaling")
     args = parser.parse_args()
     OUT.mkdir(parents=True, exist_ok=True)
     args.work.mkdir(parents=True, exist_ok=True)
 
     rows = []
+    kept = []
+    if args.keep and (OUT / "scaling.json").exists():
+        kept = [r for r in json.loads((OUT / "scaling.json").read_text()) if r["duration_s"] not in args.durations]
     for duration in args.durations:
         rec = drive(duration, args.imu_rate)
         work = args.work / f"{int(duration)}s"
@@ -136,7 +142,9 @@ def main() -> None:
                         work / "evaluate")
         print(f"   {e['wall_s']:.1f} s (CPU {e['cpu_s']:.1f} s), {e['peak_rss_mb']:.0f} MB  {e['timing_s']}", flush=True)
         rows.append({"duration_s": duration, "recording": rec.name, "size_mb": rec.stat().st_size / 1e6,
-                     "calibrate": c, "evaluate": e})
+                     "calibrate": c, "evaluate": e, "date": f"{datetime.now(timezone.utc):%Y-%m-%dT%H:%M}Z",
+                     "load": os.getloadavg()[0]})
+    rows = sorted(rows + kept, key=lambda r: r["duration_s"])
 
     (OUT / "scaling.json").write_text(json.dumps(rows, indent=2, default=str) + "\n")
     cmd = "python bench/bench_scaling.py " + " ".join(sys.argv[1:])
@@ -154,6 +162,9 @@ def main() -> None:
         "(1 + 3 forward runs and 1 + 3 smoother runs; forward and smoother summed over the worker processes, "
         "patterns: the wall time of the masked runs)",
         f"- load average (1 min) at the start {LOAD0:.1f}, at the end {os.getloadavg()[0]:.1f} (2 cores)",
+        *([f"- rows kept from an earlier run (`--keep`): " + ", ".join(
+            f"{r['duration_s'] / 60:.0f} min ({r.get('date', 'date not recorded')}, load {r.get('load', float('nan')):.1f})"
+            for r in kept)] if kept else []),
         "",
         "| drive | IMU samples | calibrate: read | prefilter | forward | smoother (+posterior) | total | CPU | peak RSS |"
         " evaluate: forward (4 runs) | smoother (4 runs) | patterns (wall) | total | CPU | peak RSS |",

@@ -24,6 +24,7 @@ ORDER = ["read", "prefilter", "strapdown", "pipeline", "forward", "demo", "smoot
 ORDER.insert(ORDER.index("demo") + 1, "pole")  # both error models at 89.5 deg (bench_pole.py)
 ORDER.insert(ORDER.index("pole") + 1, "speed")  # issue 18 before/after, written by hand (docs/evaluation.md)
 ORDER.insert(ORDER.index("calibrate") + 1, "calibration_loop")  # the demo's loop at 1 kHz (bench_calibration_loop.py)
+ORDER.insert(ORDER.index("speed") + 1, "warmup")  # the install step's numba warm-up, cold cache (bench_warmup.py)
 ORDER.append("crossdrive")  # the n380 pair, calibrate on one and replay the other (bench_crossdrive.py)
 MARK = "<!-- bench:{} -->"
 #: headings of sections written before the markers existed (docs/benchmarks.md of 2026-12-17)
