@@ -223,5 +223,6 @@ def test_first_keyframe_block_from_the_smoothers_marginals_equals_the_rebuilt_gr
         np.testing.assert_allclose(sd1, sd2, rtol=1e-4)
         np.testing.assert_allclose(c1 / np.outer(sd1, sd1), c2 / np.outer(sd2, sd2), atol=1e-4)
     assert not np.array_equal(own["first"], own["mid"])  # two keyframes (near-equal on a short drive)
-    sm.bias_calibration_covariance_first = None
-    assert smoother_blocks(sm, st) is None
+    import dataclasses
+
+    assert smoother_blocks(dataclasses.replace(sm, bias_calibration_covariance_first=None), st) is None
