@@ -112,7 +112,7 @@ def growth(durations: list[float], values: list) -> str:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--durations", type=float, nargs="+", default=[1800.0, 3600.0])
+    parser.add_argument("--durations", type=float, nargs="*", default=[1800.0, 3600.0])
     parser.add_argument("--imu-rate", type=float, default=1000.0)
     parser.add_argument("--outage", type=float, default=60.0)
     parser.add_argument("--period", type=float, default=180.0)
@@ -162,9 +162,10 @@ def main() -> None:
         "(1 + 3 forward runs and 1 + 3 smoother runs; forward and smoother summed over the worker processes, "
         "patterns: the wall time of the masked runs)",
         f"- load average (1 min) at the start {LOAD0:.1f}, at the end {os.getloadavg()[0]:.1f} (2 cores)",
-        *([f"- rows kept from an earlier run (`--keep`): " + ", ".join(
-            f"{r['duration_s'] / 60:.0f} min ({r.get('date', 'date not recorded')}, load {r.get('load', float('nan')):.1f})"
-            for r in kept)] if kept else []),
+        *([f"- rows kept from an earlier run (`--keep`): " + ", ".join(f"{r['duration_s'] / 60:.0f} min" for r in kept)]
+          if kept else []),
+        "- each row's end (UTC) and load average then: " + ", ".join(
+            f"{r['duration_s'] / 60:.0f} min {r.get('date', '?')} (load {r.get('load', float('nan')):.1f})" for r in rows),
         "",
         "| drive | IMU samples | calibrate: read | prefilter | forward | smoother (+posterior) | total | CPU | peak RSS |"
         " evaluate: forward (4 runs) | smoother (4 runs) | patterns (wall) | total | CPU | peak RSS |",
