@@ -199,11 +199,17 @@ def main() -> None:
         first, last = rows[0], rows[-1]
         k = last["duration_s"] / first["duration_s"]
         ct = last["calibrate"]["timing_s"].get("total") / first["calibrate"]["timing_s"].get("total")
-        et = last["evaluate"]["timing_s"].get("total") / first["evaluate"]["timing_s"].get("total")
+        e_last, e_first = last["evaluate"]["timing_s"].get("total"), first["evaluate"]["timing_s"].get("total")
+        et = e_last / e_first if e_last and e_first else float("nan")
         cm = last["calibrate"]["peak_rss_mb"] / first["calibrate"]["peak_rss_mb"]
         lines += ["", f"From {first['duration_s'] / 60:.0f} to {last['duration_s'] / 60:.0f} min (x{k:g}): calibrate "
                       f"time x{ct:.2f}, evaluate time x{et:.2f}, calibrate peak RSS x{cm:.2f} (linear cost would be "
                       f"x{k:g})."]
+    notes = [f"- {r['duration_s'] / 60:.0f} min, evaluate: {r['evaluate']['note']}" for r in rows
+             if r["evaluate"].get("note")] + [f"- {r['duration_s'] / 60:.0f} min, calibrate: {r['calibrate']['note']}"
+                                              for r in rows if r["calibrate"].get("note")]
+    if notes:
+        lines += ["", "Notes on rows:", ""] + notes
     lines += ["", "Accuracy on the same runs (vs simulator truth):", "",
               f"| drive | calibrate: smoothed pos RMS | evaluate: forward {args.outage:g} s outage | smoothed "
               f"{args.outage:g} s outage |", "| --- | --- | --- | --- |"]

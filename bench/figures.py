@@ -448,6 +448,11 @@ def fig_calibrate(out_dir: Path) -> tuple[Figure, str]:
     return fig, "bins500 calibrate end to end: stage times (fastest run) and peak RSS per drive length."
 
 
+def _num(x) -> float:
+    """A json number, NaN for a missing one (a command that did not complete: a gap in the line)."""
+    return float("nan") if x is None else float(x)
+
+
 def fig_scaling(out_dir: Path) -> tuple[Figure, str]:
     """Scaling with drive length (``scaling.json``): wall time per stage and peak RSS of calibrate and evaluate."""
     d = _json(out_dir, "scaling.json")
@@ -459,14 +464,14 @@ def fig_scaling(out_dir: Path) -> tuple[Figure, str]:
         a1.plot(hours, [e["calibrate"]["timing_s"].get(st, np.nan) for e in d], "o-", color=STAGE_COLORS[st],
                 label=f"calibrate: {st}")
     a1.plot(hours, [e["calibrate"]["wall_s"] for e in d], "s-", color="k", label="calibrate: command wall")
-    a1.plot(hours, [e["evaluate"]["wall_s"] for e in d], "s--", color="0.5", label="evaluate: command wall")
+    a1.plot(hours, [_num(e["evaluate"].get("wall_s")) for e in d], "s--", color="0.5", label="evaluate: command wall")
     a1.set_xlabel("drive length [h] (1 kHz IMU, 1 Hz GNSS)")
     a1.set_ylabel("wall time [s]")
     a1.set_xticks(hours, [f"{h:g}" for h in hours])
     a1.set_title("Wall time per stage")
     a1.legend(loc="upper left", fontsize=7)
     for cmd, style in (("calibrate", "o-"), ("evaluate", "s--")):
-        a2.plot(hours, [e[cmd]["peak_rss_mb"] / 1024 for e in d], style, label=cmd)
+        a2.plot(hours, [_num(e[cmd].get("peak_rss_mb")) / 1024 for e in d], style, label=cmd)
     a2.set_xlabel("drive length [h] (1 kHz IMU, 1 Hz GNSS)")
     a2.set_ylabel("peak RSS [GB]")
     a2.set_xticks(hours, [f"{h:g}" for h in hours])
