@@ -144,12 +144,18 @@ def nees_per_dof(result, truth: pd.DataFrame) -> np.ndarray:
     Against truth all nine errors (NED position, velocity, phi); against a reference the ones it has
     (a reference without velocity or attitude: the sub-block of the covariance).
     """
-    ep = result.epochs
-    if len(ep) == 0:
+    return trajectory_nees_per_dof(result.epochs, result.nav_cov, truth)
+
+
+def trajectory_nees_per_dof(traj: pd.DataFrame, nav_cov: np.ndarray, truth: pd.DataFrame) -> np.ndarray:
+    """NEES per degree of freedom of a trajectory table (rows with the navigation errors' times) whose
+    row ``k`` has the (9, 9) covariance ``nav_cov[k]`` (NED position, velocity, phi: the forward filter's
+    epochs, or a smoothed trajectory with ``SmoothedResult.nav_covariance``); see :func:`nees_per_dof`."""
+    if len(traj) == 0:
         return np.zeros(0)
-    err = navigation_errors(ep, truth)
-    keep = np.isin(ep.index.to_numpy(float), err.index.to_numpy(float))
-    cov = result.nav_cov[keep]
+    err = navigation_errors(traj, truth)
+    keep = np.isin(traj.index.to_numpy(float), err.index.to_numpy(float))
+    cov = np.asarray(nav_cov)[keep]
     e = err[list(NAV_ERROR_COLUMNS)].to_numpy()
     out = np.full(len(e), np.nan)
     for k in range(len(e)):

@@ -36,7 +36,8 @@ from bins500_graph.config.smoother import SmootherSettings
 from bins500_graph.base.flags import flag_counts, merge_flags
 from bins500_graph.base.tables import EULER_SD_COLUMNS, TRAJECTORY_SD_COLUMNS, Recording
 from bins500_graph.prefilter.stage import CleanImu
-from bins500_graph.smoother.result import BIAS_COLUMNS, BIAS_SD_COLUMNS, SmoothedResult, attitude_sd
+from bins500_graph.smoother.result import (BIAS_COLUMNS, BIAS_SD_COLUMNS, SmoothedResult, attitude_sd,
+                                          nav_covariance_ned)
 from bins500_graph.base.flags import build_flags, flag_frame
 from bins500_graph.smoother.batch import BatchedLinearizer
 from bins500_graph.smoother.covariance import ChainArrowSystem
@@ -227,6 +228,7 @@ def smooth_with_resolver(rec: Recording, imu: CleanImu, initial: pd.DataFrame, c
     sd_traj = np.full((N, len(TRAJECTORY_SD_COLUMNS)), np.nan)  # pos n/e/d, vel n/e/d, att n/e/d
     sd_euler = np.full((N, len(EULER_SD_COLUMNS)), np.nan)
     sd_bias = np.full((N, 6), np.nan)
+    nav_cov = None
     cov_c = np.full((cs.size, cs.size), np.nan)
     regularised: dict[int, float] = {}
     joint = None
@@ -245,6 +247,7 @@ def smooth_with_resolver(rec: Recording, imu: CleanImu, initial: pd.DataFrame, c
         sd_traj[:, 0:3] = np.sqrt(np.diagonal(cov_pos_n, axis1=1, axis2=2))
         sd_traj[:, 3:6] = np.sqrt(np.diagonal(cov_vel_n, axis1=1, axis2=2))
         sd_traj[:, 6:9], sd_euler[:] = attitude_sd(R_nb, Kc[:, 0:3, 0:3], roll, pitch, heading)
+        nav_cov = nav_covariance_ned(Kc, R_nb, R_ne)
         sd_b = np.sqrt(np.diagonal(Kc[:, 9:15, 9:15], axis1=1, axis2=2))  # [acc; gyro]
         sd_bias = np.concatenate([sd_b[:, 3:6], sd_b[:, 0:3]], axis=1)
         cov_c = marg.calibration
@@ -297,5 +300,5 @@ def smooth_with_resolver(rec: Recording, imu: CleanImu, initial: pd.DataFrame, c
              sol.final_error, sol.iterations, timing["total_s"])
     result = SmoothedResult(trajectory=traj, bias=bias_df, calibration=calib_df, calibration_covariance=cov_c,
                             residuals=resid, solver_log=pd.DataFrame(sol.log), info=info, flags=flags,
-                            bias_calibration_covariance=joint)
+                            bias_calibration_covariance=joint, nav_covariance=nav_cov)
     return result, MaskedResolver(sg, linearizer, values, settings, t0_ns, len(rec.gnss))

@@ -68,6 +68,23 @@ def attitude_sd(R_nb: np.ndarray, cov_rot_b: np.ndarray, roll: np.ndarray, pitch
     return (np.sqrt(np.diagonal(cov_rot_n, axis1=1, axis2=2)), np.sqrt(np.diagonal(cov_eul, axis1=1, axis2=2)))
 
 
+def nav_covariance_ned(cov_kf: np.ndarray, R_nb: np.ndarray, R_ne: np.ndarray) -> np.ndarray:
+    """Navigation-error covariance per keyframe in the forward filter's coordinates (k, 9, 9).
+
+    ``cov_kf`` (k, >= 9, >= 9): the keyframe marginals in the graph's tangent coordinates, rotation
+    ``d theta`` (body, ``R = R_eb Exp(d theta)``), position ``d t`` (body, ``p = p_eb + R_eb d t``), velocity
+    (ECEF, additive).  Out: NED position error ``R_nb d t``, NED velocity error ``R_ne d v`` and the phi
+    angle of :func:`bins500_graph.evaluation.metrics.navigation_errors` (``Exp(phi) = R_true R_est^T``, so
+    ``phi = -R_nb d theta`` to first order), the order and signs of ``ForwardResult.nav_cov``, cross terms included.
+    """
+    k = len(cov_kf)
+    T = np.zeros((k, 9, 9))
+    T[:, 0:3, 3:6] = R_nb
+    T[:, 3:6, 6:9] = R_ne
+    T[:, 6:9, 0:3] = -R_nb
+    return np.einsum("kij,kjl,kml->kim", T, np.asarray(cov_kf)[:, :9, :9], T)
+
+
 @dataclass(frozen=True)
 class SmoothedResult:
     """Output of :func:`bins500_graph.smoother.smooth`.
@@ -100,6 +117,10 @@ class SmoothedResult:
         (:data:`BIAS_COLUMNS` order: gyro x/y/z, accel x/y/z) and the calibration corrections (the order
         of ``calibration.index``): what the calibration gate needs (``calibration.posterior``).  Not
         written by :meth:`save` (None after :meth:`load` and without covariance).
+    nav_covariance : (k, 9, 9) ndarray or None
+        Per keyframe, the covariance of the navigation errors (NED position, NED velocity, phi; the order,
+        frames and signs of ``ForwardResult.nav_cov``, :func:`nav_covariance_ned`), for the NEES against a
+        reference.  Not written by :meth:`save` (None after :meth:`load` and without covariance).
     """
 
     trajectory: pd.DataFrame
@@ -111,6 +132,7 @@ class SmoothedResult:
     info: dict[str, Any] = field(default_factory=dict)
     flags: pd.DataFrame = field(default_factory=lambda: empty_flags())
     bias_calibration_covariance: np.ndarray | None = None
+    nav_covariance: np.ndarray | None = None
 
     def calibration_estimate(self) -> dict[str, float]:
         """``{name: correction}`` in the unit of each name."""
