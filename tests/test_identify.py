@@ -416,15 +416,17 @@ def test_bias_history_lookup_and_errors(tmp_path, caplog):
 
 
 # ---------------------------------------------------------------------------- identified model in the outage protocol
-@pytest.mark.xfail(strict=True, reason=(
-    "honest simulation: the unit's drift is drawn around the datasheet, and 600 s of standstill cannot bound the "
-    "drift density (model_config keeps the configured one), so the identified model is the configured drift "
-    "model: measured 1.239 m against the best 1.064 m (drift_model_scale 10); passes only when identify "
-    "bounds the drift (a longer standstill or the smoother's bias history)"))
 def test_identified_model_within_ten_percent_of_best_drift_scale(tmp_path):
-    """A shorter demo drive at 200 Hz (600 s alignment + 600 s driving): the configuration identified from
-    the drive's own standstills gives a forward 60 s-outage metric within 10 % of the best of
-    drift_model_scale 0.1, 1, 10 (the full-size run is bench/bench_identify_sweep.py)."""
+    """A shorter demo drive at 200 Hz (600 s alignment + 600 s driving), identified without truth: the
+    configuration gives a forward 60 s-outage metric within 10 % of the best of drift_model_scale 0.1, 1, 10
+    (the full-size run is bench/bench_identify_sweep.py).
+
+    The unit is drawn around the datasheet, so its drift is not the configured one, and 600 s of standstill
+    cannot bound it (the zero-offset intervals stay open); the drift density comes from the GNSS innovations
+    of the whole drive (identify.innovation).  Measured (seed 0): identified gyro 0.146 deg/h/rth (interval
+    0.032-0.42; the unit's in-run Gauss-Markov alone 0.034, plus its residual thermal drift over a 20 deg C
+    warm-up), accelerometers 0.0159 mg/rth (configured 0.015); metric 1.028 m against the best 1.059 m
+    (scale 10); the configured model gives 1.194 m (ratio 1.13), so returning it fails."""
     from bins500_graph.cli.commands.identify import run
     from bins500_graph.evaluation.protocol import evaluate
     from bins500_graph.io.mcap import write_recording
@@ -437,12 +439,109 @@ def test_identified_model_within_ten_percent_of_best_drift_scale(tmp_path):
     identified = load_config(model)
     metric = {s: evaluate(rec, load_config(None, {"filter.drift_model.drift_model_scale": s}), None, 60.0, 180.0)
               ["forward"]["outage"]["60"] for s in (0.1, 1.0, 10.0)}
-    # the white-noise densities are the unit's own to about 1 % (drawn around the defaults' datasheet figures),
-    # and the defaults are further than 2 % from them: returning the configured model fails this
+    # the white-noise densities are the unit's own to within 1 % (measured 0.4 % ARW, 0.15 % VRW), and the
+    # defaults are further than that from them (ARW 1.7 %, VRW 22 %: the unit is drawn around the datasheet):
+    # returning the configured noise fails this
     nz, default = rec.meta.true_sensor_errors["noise"], load_config(None)["filter"]["noise"]
     for key, true in (("gyro_arw_deg_rth", nz["gyro_arw_deg_rth"]), ("accel_vrw_mps_rth", nz["accel_vrw_mps_rth"])):
-        assert abs(identified["filter"]["noise"][key] / true - 1) < 0.02, key
-        assert abs(default[key] / true - 1) > 0.04, (key, default[key], true)
+        assert abs(identified["filter"]["noise"][key] / true - 1) < 0.01, key
+        assert abs(default[key] / true - 1) > 0.012, (key, default[key], true)
     assert identified["provenance"]["segments"]  # identified from the drive's own standstills
+    scans = identified["provenance"]["drift_model_innovations"]
+    assert scans["gyro"]["bounded"] and scans["accel"]["bounded"], scans
+    dm = identified["filter"]["drift_model"]
+    assert dm["gyro_bias_diffusion_dph_per_rth"] == pytest.approx(scans["gyro"]["density"])
+    assert not identified["provenance"]["drift_model_not_identified"]
     got = evaluate(rec, identified, None, 60.0, 180.0)["forward"]["outage"]["60"]
     assert np.isfinite(got) and got <= 1.10 * min(metric.values()), (got, metric)
+
+
+# ---------------------------------------------------------------------------- drift density from innovations
+def test_innovation_loglik_equals_the_gaussian_density():
+    """ln L of innovation rows = sum of the multivariate normal log-densities (scipy), NIS capped at the gate."""
+    from scipy.stats import chi2, multivariate_normal
+
+    from bins500_graph.identify.innovation import NIS_CAP_PROB, innovation_loglik
+
+    rng = np.random.default_rng(4)
+    rows, ref = [], 0.0
+    for k in range(40):
+        A = rng.standard_normal((3, 3))
+        S = A @ A.T + 0.5 * np.eye(3)
+        nu = rng.multivariate_normal(np.zeros(3), S) * (30.0 if k == 7 else 1.0)  # one outlier
+        nis = float(nu @ np.linalg.solve(S, nu))
+        rows.append({"kind": "gnss_pos" if k % 2 else "gnss_vel", "nis": nis, "dof": 3,
+                     "ln_det_s": float(np.linalg.slogdet(S)[1])})
+        lp = multivariate_normal(np.zeros(3), S).logpdf(nu)
+        ref += lp + 0.5 * max(nis - chi2.ppf(NIS_CAP_PROB, 3), 0.0)
+    rows.append({"kind": "zupt", "nis": 1.0, "dof": 3, "ln_det_s": 0.0})  # not GNSS: left out
+    rows.append({"kind": "gnss_pos", "nis": np.nan, "dof": 3, "ln_det_s": np.nan})  # S not positive definite
+    out = innovation_loglik(pd.DataFrame(rows))
+    assert out["n"] == 40 and out["skipped"] == 1
+    assert out["loglik"] == pytest.approx(ref, rel=1e-12)
+
+
+def test_scan_density_finds_the_maximum_and_its_profile_interval():
+    from scipy.stats import chi2
+
+    from bins500_graph.identify.innovation import scan_density
+
+    calls = []
+
+    def parabola(q):
+        calls.append(q)
+        return -20.0 * (math.log(q) - math.log(0.2)) ** 2
+
+    r = scan_density(parabola, 0.02)
+    half = math.sqrt(chi2.ppf(0.95, 1) / 2 / 20.0)
+    assert r["bounded"] and r["value"] == pytest.approx(0.2, rel=1e-9)
+    assert r["ci"] == pytest.approx([0.2 * math.exp(-half), 0.2 * math.exp(half)], rel=1e-6)
+    assert len(calls) == len(set(calls)) <= 6  # each density once
+    flat = scan_density(lambda q: -1e-3 * math.log(q) ** 2, 1.0)  # the data say nothing
+    assert not flat["bounded"] and flat["ci"] == [None, None]
+    edge = scan_density(lambda q: -q, 1.0)  # the maximum beyond the smallest density tried: open below
+    assert not edge["bounded"] and edge["ci"][0] is None and edge["ci"][1] is not None
+
+
+def test_innovation_likelihood_recovers_a_random_walk_density():
+    """A scalar random walk observed in white noise, filtered with a trial density q: the density that
+    maximises the innovation likelihood is the generating one (within its own interval)."""
+    from bins500_graph.identify.innovation import innovation_loglik, scan_density
+
+    rng = np.random.default_rng(11)
+    n, q_true, r = 4000, 0.05, 1.0
+    x = np.cumsum(math.sqrt(q_true) * rng.standard_normal(n))
+    y = x + math.sqrt(r) * rng.standard_normal(n)
+
+    def loglik(q):
+        xh, P, rows = 0.0, 100.0, []
+        for k in range(n):
+            P += q
+            S = P + r
+            nu = y[k] - xh
+            rows.append({"kind": "gnss_pos", "nis": nu * nu / S, "dof": 1, "ln_det_s": math.log(S)})
+            K = P / S
+            xh += K * nu
+            P *= 1 - K
+        return innovation_loglik(pd.DataFrame(rows))["loglik"]
+
+    res = scan_density(loglik, 1.0)
+    assert res["bounded"], res
+    lo, hi = res["ci"]
+    assert lo <= q_true <= hi and hi / lo < 4.0, res
+    assert not lo <= 1.0 <= hi  # the starting density (20x off) is rejected
+
+
+def test_forward_innovations_record_ln_det_s(tmp_path):
+    """Every GNSS update records ln det S of its nominal S: finite and at most sum ln S_ii (Hadamard)."""
+    from bins500_graph.filter.forward import run_forward
+    from bins500_graph.sim.simulate import simulate
+
+    rec = simulate("straight", duration_s=200.0, align_s=60.0, imu_rate_hz=100.0, seed=5)
+    inn = run_forward(rec, None).innovations
+    inn = inn[inn["kind"].isin(["gnss_pos", "gnss_vel"])]
+    assert len(inn) > 100
+    hadamard = 2 * np.log(inn[["sd_z_0", "sd_z_1", "sd_z_2"]].to_numpy(float)).sum(axis=1)
+    ld = inn["ln_det_s"].to_numpy(float)
+    assert np.all(np.isfinite(ld)) and np.all(ld <= hadamard + 1e-9)
+    assert np.any(ld < hadamard - 1e-3)  # the position errors are correlated across axes

@@ -391,10 +391,13 @@ def identify(
                                                 help="Smoothed bias history (parquet) to fit the drift model on."),
     calibrate_run: Optional[Path] = typer.Option(None, "--calibrate-run",
                                                  help="bins500 calibrate run folder (its smoothed_bias.parquet)."),
+    innovations: bool = typer.Option(True, "--innovations/--no-innovations",
+                                     help="Drift density the standstills do not bound: from the forward filter's "
+                                          "GNSS innovations over the drive (one forward pass per candidate)."),
 ):
     """Identify the noise and drift model of the sensors from the drive."""
     _run("identify", recording=recording, out=out, output=output, bias_history=bias_history,
-         calibrate_run=calibrate_run)
+         calibrate_run=calibrate_run, innovations=innovations)
 
 
 @app.command()

@@ -26,7 +26,7 @@ from bins500_graph.filter.protocol import ErrorModel
 log = logging.getLogger(__name__)
 
 INNOVATION_COLUMNS = ("t_s", "kind", "nis", "dof", "status", "inflation", "nu_0", "nu_1", "nu_2",
-                      "z_0", "z_1", "z_2", "sd_z_0", "sd_z_1", "sd_z_2")
+                      "z_0", "z_1", "z_2", "sd_z_0", "sd_z_1", "sd_z_2", "ln_det_s")
 
 
 class Recorder:
@@ -43,7 +43,7 @@ class Recorder:
         self.flags.append({"t_start_s": float(t_start_s), "t_end_s": float(t_end_s), "source": source, "kind": kind,
                            "severity": severity, "count": int(count), "detail": detail})
 
-    def innovation(self, t_s, kind, outcome, z, S_diag):
+    def innovation(self, t_s, kind, outcome, z, S_diag, ln_det_s=float("nan")):
         nu = z / np.sqrt(np.maximum(S_diag, 1e-300))
         row = {"t_s": t_s, "kind": kind, "nis": outcome.nis, "dof": outcome.dof, "status": outcome.status,
                "inflation": outcome.inflation}
@@ -52,6 +52,7 @@ class Recorder:
         for i in range(3):  # raw innovation [m or m/s] and its sigma sqrt(S_ii) (the clock diagnostic)
             row[f"z_{i}"] = float(z[i]) if i < len(z) else np.nan
             row[f"sd_z_{i}"] = float(np.sqrt(max(S_diag[i], 0.0))) if i < len(z) else np.nan
+        row["ln_det_s"] = float(ln_det_s)  # ln det of the nominal S (the Gaussian likelihood of the innovation)
         self.innov.append(row)
 
 
@@ -61,10 +62,12 @@ def update(model: ErrorModel, updater: RobustUpdater, monitor: ConsistencyMonito
     ``t_s`` [s]; returns whether it was used (accepted or inflated)."""
     rows = model.measure(obs)
     z, H, R = rows.z, rows.H, rows.R
-    S_diag = np.einsum("ij,jk,ik->i", H, model.P, H) + np.diag(R)
+    S = H @ model.P @ H.T + R  # nominal innovation covariance (before any inflation)
+    S_diag = np.diag(S).copy()
+    sign, ln_det = np.linalg.slogdet(S)
     P_prior = model.P.copy() if clock is not None else None
     outcome = updater.update(model.P, z, H, R, obs.kind, robust=robust)
-    recorder.innovation(t_s, obs.kind, outcome, z, S_diag)
+    recorder.innovation(t_s, obs.kind, outcome, z, S_diag, ln_det if sign > 0 else float("nan"))
     if clock is not None:
         clock.update(P_prior, H, R, outcome, rows.clock_u, t_s, z, S_diag)
     if outcome.dx is None:

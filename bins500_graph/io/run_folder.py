@@ -14,7 +14,8 @@ Layout::
     forward_trajectory.parquet          output-rate trajectory: NAV_COLUMNS, TRAJECTORY_SD_COLUMNS, mode
     forward_epochs.parquet              the same at every GNSS epoch (after the update), gnss_used
     forward_sensor_errors.parquet       residual sensor-error estimates over time (SI) and their sigma
-    forward_innovations.parquet         one row per measurement: t_s, kind, nis, dof, status, inflation, nu_0..nu_2
+    forward_innovations.parquet         one row per measurement: t_s, kind, nis, dof, status, inflation, nu_0..nu_2,
+                                        z_*, sd_z_*, ln_det_s
     forward_modes.parquet               mode timeline: t_start_s, t_end_s, mode
     forward_flags.parquet               flagged segments (FLAG_COLUMNS; docs/reliability.md)
     forward_nav_cov.parquet             navigation-error covariance at the epochs: upper triangle cov_<a>__<b>

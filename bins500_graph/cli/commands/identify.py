@@ -14,6 +14,13 @@ Bias history (the smoother's layout, :data:`bins500_graph.smoother.result.BIAS_C
 by :func:`bins500_graph.identify.gauss_markov.fit_drift_models` (the sigmas as measurement noise), reported under
 ``bias_history`` and, for the axes it holds, used for the configuration's drift model instead of the
 zero-offset fits (a drive-long history constrains the correlation time far better than a standstill).
+
+Drift density from the whole drive (:mod:`bins500_graph.identify.innovation`): for a triad whose drift
+neither the standstills nor a bias history bound, and when the recording has GNSS, the forward filter runs
+over the drive once per candidate random-walk density (the identified noise, the recording's factory
+calibration, its own alignment, never the truth) and the density that maximises the likelihood of its GNSS
+innovations is written where its profile-likelihood interval is closed (``innovations=False``:
+``--no-innovations`` skips the scan).  Gyro first, then the accelerometers with the gyro's result.
 """
 
 from __future__ import annotations
@@ -29,6 +36,9 @@ from bins500_graph.config import config_hash, dump_config, validate_config
 from bins500_graph.identify.emit import plot_allan
 from bins500_graph.io.mcap import read_recording
 from bins500_graph.prefilter.stage import clean_imu
+from bins500_graph.config import load_config
+from bins500_graph.filter.forward import run_forward
+from bins500_graph.identify.innovation import innovation_loglik, scan_density
 
 log = logging.getLogger(__name__)
 
@@ -95,8 +105,59 @@ def read_bias_history(path: Path):
     return df
 
 
+#: triad -> (drift_model key of the density, its drift key, the smoother's keys, unit)
+_DENSITY_KEYS = {"gyro": ("gyro_bias_diffusion_dph_per_rth", "gyro_bias_drift_per_h", "gyro", "dph_per_rth"),
+                 "accel": ("accel_bias_diffusion_mg_per_rth", "accel_bias_drift_per_h", "accel", "mg_per_rth")}
+
+
+def innovation_drift(rec, clean, cfg: dict, triads) -> tuple[dict, dict]:
+    """The drift density of each triad in ``triads`` from the forward filter's GNSS innovations.
+
+    ``cfg``: the identified configuration (``filter``/``smoother`` sections and ``provenance``), changed in
+    a copy where a scan is bounded.  Returns ``(cfg, scans)``, ``scans`` the per-triad
+    :func:`~bins500_graph.identify.innovation.scan_density` results (densities in the key's unit).
+    """
+    import copy
+
+    cfg = copy.deepcopy(cfg)
+    user = rec.replace(truth=None)  # the path a real user gets: own alignment, no truth
+    sections = {k: v for k, v in cfg.items() if k in ("filter", "smoother")}
+    base = load_config(overrides=sections)
+    scale = float(base["filter"]["drift_model"].get("drift_model_scale", 1.0))
+    scans: dict = {}
+    for triad in triads:
+        key, drift_key, skey, unit = _DENSITY_KEYS[triad]
+        start = float(base["filter"]["drift_model"][key]) * scale or float(load_config()["filter"]["drift_model"][key])
+
+        def loglik(q, key=key, drift_key=drift_key):
+            trial = copy.deepcopy(base)
+            trial["filter"]["drift_model"].update({key: q / scale, drift_key: 0.0})
+            res = run_forward(user, trial, imu=clean)
+            out = innovation_loglik(res.innovations)
+            log.info("identify: %s drift density %.4g %s: GNSS innovation log-likelihood %.3f (%d updates)",
+                     triad, q, unit, out["loglik"], out["n"])
+            return out["loglik"]
+
+        scan = scan_density(loglik, start)
+        scan["unit"] = unit
+        scan["configured"] = start
+        scans[triad] = scan
+        msgs = cfg["provenance"]["drift_model_not_identified"]
+        if scan["bounded"]:
+            q = scan["value"]
+            base["filter"]["drift_model"].update({key: q / scale, drift_key: 0.0})
+            cfg["filter"]["drift_model"].update({key: q / scale, drift_key: 0.0})
+            cfg.setdefault("smoother", {}).setdefault("bias", {}).update(
+                {f"{skey}_drift_per_h": 0.0, f"{skey}_diffusion_{unit}": q})
+            cfg["provenance"]["drift_model_not_identified"] = [m for m in msgs if not m.startswith(f"{triad} ")]
+        else:
+            msgs.append(f"{triad} drift density not bounded by the GNSS innovations either (the {100 * scan['level']:g} "
+                        f"% likelihood interval {scan['ci']} {unit} is open); the configured coefficients are kept")
+    return cfg, scans
+
+
 def run(recording: Path, out: Path, output: Path | None = None, bias_history: Path | None = None,
-        calibrate_run: Path | None = None) -> dict:
+        calibrate_run: Path | None = None, innovations: bool = True) -> dict:
     """Identify, write the run folder (and the configuration file); returns the summary dict."""
 
     out = Path(out)
@@ -132,6 +193,16 @@ def run(recording: Path, out: Path, output: Path | None = None, bias_history: Pa
                    "axes": sorted(drift_models)},
                   **run_folder.run_provenance()}
     cfg = idf.model_config(report, provenance, drift_models=drift_models)
+    open_triads = [t for t, (key, *_rest) in _DENSITY_KEYS.items() if key not in cfg["filter"]["drift_model"]]
+    if innovations and open_triads and rec.gnss is not None and len(rec.gnss):
+        with timer("innovations"):
+            cfg, scans = innovation_drift(rec, clean, cfg, open_triads)
+        report["innovation_scan"] = scans
+        cfg["provenance"]["drift_model_innovations"] = {
+            t: {"density": sc["value"], "ci": sc["ci"], "bounded": sc["bounded"], "unit": sc["unit"],
+                "points": len(sc["grid"])} for t, sc in scans.items()}
+        cfg["provenance"]["method"] += ("; drift density by maximum likelihood of the forward filter's GNSS "
+                                        "innovations where the standstills do not bound it")
     validate_config(cfg, f"identified configuration of {recording}")  # raises on a schema mismatch
     report["configuration"] = {k: v for k, v in cfg.items() if k != "provenance"}
     write_json(out / "identify.json", report)
@@ -165,6 +236,8 @@ def run(recording: Path, out: Path, output: Path | None = None, bias_history: Pa
             "file": str(history_path),
             "axes": {c: {k: v for k, v in h.items() if k.startswith(("sigma_", "tau_s", "structure"))}
                      for c, h in report["bias_history"]["fits"].items()}},
+        "innovation_scan": {t: {"density": sc["value"], "ci": sc["ci"], "bounded": sc["bounded"], "unit": sc["unit"]}
+                            for t, sc in report.get("innovation_scan", {}).items()} or None,
     })
     run_folder.write_summary(out, summary)
     return summary
