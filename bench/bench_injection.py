@@ -106,7 +106,7 @@ def one_drive(name: str, path: Path, config: Path) -> dict:
     rec = read_recording(path)
     cfg = load_config(config)
     factory = factory_with_priors(rec, cfg)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     run0 = calibrate(rec, factory, cfg)
     first = flat_parameters(run0.refined)
     base = flat_parameters(factory)
@@ -118,10 +118,10 @@ def one_drive(name: str, path: Path, config: Path) -> dict:
     change = change_from_flat(values)
     run1 = calibrate(inject(rec, change), factory, cfg)
     table = recovery_table(run0.table, run1.table, change, run0.refined)
-    wall = time.perf_counter() - t0
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     obs_inj = table[(table["injected"] != 0.0) & table["observable_after"]]
     obs_all = table[table["observable_after"]]
-    return {"drive": name, "recording": str(path), "config": str(config), "wall_s": wall,
+    return {"drive": name, "recording": str(path), "config": str(config), "wall_s": wall, "cpu_s": cpu,
             "injected": values, "n_observable": int(len(obs_all)),
             "n_injected_observable": int(len(obs_inj)), "n_injected_recovered": int(obs_inj["recovered"].sum()),
             "n_observable_recovered": int(obs_all["recovered"].sum()),
@@ -135,7 +135,10 @@ def report(results: list[dict], command: str) -> str:
              "- each drive calibrated twice with the same factory file and configuration: as recorded and with the "
              "change below injected into its raw increments (`bins500 inject`); `moved` = refined(injected) - "
              "refined(original), `expected` = what the injected calibration (J2) moves it by, z = (moved - "
-             "expected) / sd; a parameter is recovered when the gate passes it and |z| <= 3", ""]
+             "expected) / sd; a parameter is recovered when the gate passes it and |z| <= 3",
+             "- told: the drive's configuration file (`bench/rtklib_filter.yaml`, `bench/onav_filter.yaml`) over "
+             "the package defaults of this commit, the factory file's sigmas from that configuration's smoother "
+             "priors; own alignment (in-motion on these drives), no truth anywhere (real drives)", ""]
     total_inj = total_rec = 0
     for r in results:
         total_inj += r["n_injected_observable"]
@@ -144,7 +147,8 @@ def report(results: list[dict], command: str) -> str:
                   f"{r['n_observable']} parameters observable; {r['n_injected_recovered']} of "
                   f"{r['n_injected_observable']} observable injected parameters recovered within 3 sigma "
                   f"({r['n_observable_recovered']} of {r['n_observable']} observable parameters agree with (J2)); "
-                  f"two calibrate runs {r['wall_s']:.0f} s.", "",
+                  f"two calibrate runs {r['wall_s']:.0f} s wall, {r.get('cpu_s', float('nan')):.0f} s CPU "
+                  "(process time of this process; the machine was shared).", "",
                   "| parameter | injected | expected move | moved | sd | z | verdict |",
                   "| --- | --- | --- | --- | --- | --- | --- |"]
         for row in r["table"]:
