@@ -57,10 +57,15 @@ def test_smoother_settings_in_si():
     flt = default_config()["filter"]["noise"]
     assert st.noise.gyro_arw_rad_rts == flt["gyro_arw_deg_rth"] * DEG_RTH_TO_RAD_RTS
     assert st.noise.accel_vrw_mps_rts == flt["accel_vrw_mps_rth"] * MPS_RTH_TO_MPS_RTS
-    # near_constant (the default): random walks of the near-constant densities
+    # filter (the default): the forward filter's drift model (random walks of its densities)
+    dm = default_config()["filter"]["drift_model"]
+    assert st.bias.model == "filter" and math.isinf(st.bias.gyro_tau_s) and math.isinf(st.bias.accel_tau_s)
+    assert st.bias.gyro_diffusion_rps_per_rts == dm["gyro_bias_diffusion_dph_per_rth"] * DPH_TO_RPS * RTH_TO_RTS
+    assert st.bias.accel_diffusion_mps2_per_rts == dm["accel_bias_diffusion_mg_per_rth"] * MG_TO_MPS2 * RTH_TO_RTS
+    # near_constant: random walks of the near-constant densities
     b = yaml["bias"]
-    assert st.bias.model == "near_constant" and math.isinf(st.bias.gyro_tau_s) and math.isinf(st.bias.accel_tau_s)
-    assert st.bias.gyro_diffusion_rps_per_rts == b["near_constant_gyro_dph_per_rth"] * DPH_TO_RPS * RTH_TO_RTS
+    nc = SmootherSettings.from_config(load_config(overrides={"smoother.bias_model": "near_constant"}))
+    assert nc.bias.gyro_diffusion_rps_per_rts == b["near_constant_gyro_dph_per_rth"] * DPH_TO_RPS * RTH_TO_RTS
     co = yaml["calibration_output"]
     assert st.calibration_output.gyro_bias_instability_rps == co["gyro_bias_instability_dph"] * DPH_TO_RPS
     assert st.calibration_output.correlations_listed == co["correlations_listed"]

@@ -28,9 +28,10 @@ thermal terms ``s_T dT`` (about 1e-5) times ``dE`` (1e-4) are below 1e-9 and the
 keep their factory values (the smoother does not estimate them).  Parameters the gate rejects keep
 their factory values *exactly* (the ``E_f dE`` cross term would otherwise move them by 1e-8).
 
-The residual bias ``r`` is the mean of the smoother's bias history over the drive (with the
-default near-constant bias model the history is flat to 1e-9 of itself, so the mean equals the bias
-at any keyframe); its covariance is that of the keyframe in the middle of the drive.  ``r`` is in the
+The residual bias ``r`` is the mean of the smoother's bias history over the drive (the drive's
+constant part with the default bias model ``filter``, a random walk of the in-run instability; with
+``near_constant`` the history is flat to 1e-9 of itself); its covariance is that of the keyframe in the
+middle of the drive (with a random-walk bias model larger than that of the mean: conservative).  ``r`` is in the
 calibrated axes; ``(I + E_f) r`` carries it to the sensor axes of the file.  The sigma written for a
 refined bias adds to the posterior sigma the spread of the drive mean of the in-run bias wander
 (first-order Gauss-Markov of sigma ``s`` and correlation time ``tau`` over a drive of ``T``:

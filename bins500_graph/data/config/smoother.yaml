@@ -9,8 +9,11 @@ noise:                               # null: take the value of the filter sectio
   integration_sd_floor_rad: 1.0e-9   # added to the preintegrated rotation sigma (regularisation)
   integration_sd_floor_m: 1.0e-7     # ... to the position sigma [m]
   integration_sd_floor_mps: 1.0e-7   # ... to the velocity sigma [m/s]
-bias_model: near_constant            # near_constant (calibration drive), filter (the filter's
-                                     # drift_model), gauss_markov, random_walk (the keys below)
+bias_model: filter                   # filter (the forward filter's drift_model: the datasheet's in-run
+                                     # instability), near_constant, gauss_markov, random_walk (the keys
+                                     # below).  near_constant told the smoother the biases barely move while
+                                     # the unit's wander: Monte-Carlo NEES/dof 1.59 on the demo drive, vertical
+                                     # velocity z 2.0 (filter: 1.19, inside the 95 % band; bench/bench_nees.py)
 bias:
   gyro_drift_per_h: 0.0              # Gauss-Markov beta = 1/tau [1/h]; 0 = random walk
   accel_drift_per_h: 0.0
