@@ -75,6 +75,7 @@ def compare(path: Path, work: Path, outage_s: float = 60.0, period_s: float = 18
             | {k: configs["identified"]["filter"]["noise"][k] for k in ("gyro_arw_deg_rth", "accel_vrw_mps_rth")},
             "point_estimates": {k: configs["identified, point estimates"]["filter"]["drift_model"][k] for k in KEYS},
             "not_identified": configs["identified"]["provenance"]["drift_model_not_identified"],
+            "innovation_scan": configs["identified"]["provenance"].get("drift_model_innovations"),
             "default": {k: configs["scale 1"]["filter"]["drift_model"][k] for k in KEYS}
             | {k: configs["scale 1"]["filter"]["noise"][k] for k in ("gyro_arw_deg_rth", "accel_vrw_mps_rth")},
             "segments": summary["identify"]["segments"], "standstill_s": summary["identify"]["standstill_s"],
@@ -123,6 +124,13 @@ def main() -> None:
     lines += [f"| {k} | {res['default'][k]:.4g} | {res['identified'][k]:.4g} | "
               f"{res['point_estimates'].get(k, res['identified'][k]):.4g} |" for k in res["default"]]
     lines += [""] + [f"- {msg}" for msg in res["not_identified"]]
+    for triad, sc in (res.get("innovation_scan") or {}).items():
+        ci = ", ".join("open" if v is None else f"{v:.4g}" for v in sc["ci"])
+        lines.append(f"- {triad} drift density from the GNSS innovations of the whole drive (no truth; "
+                     f"`identify.innovation`): {sc['density']:.4g} {sc['unit']}, 95 % interval [{ci}], "
+                     f"{'written' if sc['bounded'] else 'open: configured kept'} ({sc['points']} forward passes)")
+    lines.append("- point estimate = the standstill zero-offset fits written even where their interval is open "
+                 "(`model_config(require_bounded=False)`, no innovation scan)")
     lines += ["", f"- wall time {wall:.0f} s (identify {res['timing_s']['identify']:.1f} s; each evaluate "
                   f"{', '.join(f'{v:.0f}' for k, v in res['timing_s'].items() if k != 'identify')} s)", ""]
     atomic_write_text(OUT / "identify_sweep.md", "\n".join(lines))
