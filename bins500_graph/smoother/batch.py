@@ -38,6 +38,7 @@ import gtsam
 from bins500_graph.base.earth import OMEGA_IE
 from bins500_graph.base.errors import Bins500Error
 from bins500_graph.smoother.factors.imu_factor import imu_residual
+from bins500_graph.smoother.preintegration import skew3
 
 BLOCK = 15  # columns per keyframe: pose 6, velocity 3, bias 6
 KERNELS = {"none": 0, "huber": 1, "cauchy": 2}
@@ -169,15 +170,8 @@ def _gnss_rows(kf, R, p_or_v, meas, term, W, velocity):
         Ra = Rk @ a
         err = p_or_v[k] + Ra - meas[f]
         # d(R a)/d phi = -R [a]x
-        ax = np.zeros((3, 3))
-        ax[0, 1] = -a[2]
-        ax[0, 2] = a[1]
-        ax[1, 0] = a[2]
-        ax[1, 2] = -a[0]
-        ax[2, 0] = -a[1]
-        ax[2, 1] = a[0]
         H[:, :] = 0.0
-        H[:, 0:3] = -(Rk @ ax)
+        H[:, 0:3] = -(Rk @ skew3(a))
         if velocity:
             H[0, 6] = 1.0
             H[1, 7] = 1.0

@@ -28,11 +28,9 @@ import numpy as np
 
 import gtsam
 
+from bins500_graph.base.transform import skew
+
 MOUNT_EPS_RAD = 1e-6  # central-difference step of the mounting columns [rad]
-
-
-def _skew(a: np.ndarray) -> np.ndarray:
-    return np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
 
 
 def mounted(R_vb: np.ndarray, m: np.ndarray) -> np.ndarray:
@@ -83,7 +81,7 @@ def make_land_velocity_factor(kind: str, pose_key: int, vel_key: int, R_vb: np.n
         err = gain * w - (speed if kind == "odometer" else 0.0)
         if H is not None:
             J_pose = np.zeros((len(rows), 6))
-            J_pose[:, 0:3] = gain * (M @ _skew(u_vel))[rows]
+            J_pose[:, 0:3] = gain * (M @ skew(u_vel))[rows]
             H[0] = J_pose
             H[1] = gain * (M @ R.T)[rows]
             j = 2
