@@ -121,7 +121,8 @@ class LandAiding:
         self.vehicle = inst.vehicle
         odo = rec.odometer
         self.nhc_on = _use(st.nhc.enabled, inst.vehicle == "land")
-        self.odo_on = _use(st.odometer.enabled, odo is not None and len(odo) > 0) and odo is not None and len(odo) > 0
+        has_odo = odo is not None and len(odo) > 0
+        self.odo_on = _use(st.odometer.enabled, has_odo) and has_odo  # "on" without a table: nothing to use
         self.still_on = bool(st.standstill.enabled) and len(imu.standstills) > 0
         # the reference point unknown: its lever arm estimated (the constraint and the odometer both use it)
         self.lever_states = (self.nhc_on or self.odo_on) and not self.ref_known and st.nhc.reference_point_states
