@@ -9,6 +9,7 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
+import pandas as pd
 import pytest
 
 from bins500_graph.base.transform import rpy_to_R, rpy_to_quat
@@ -335,3 +336,34 @@ def test_unknown_reference_point_is_estimated(drive_factory):
     # hardly rolls or pitches)
     assert sd[0] < 0.1 and abs(est[0] - truth[0]) < 3.0 * sd[0], (est, sd)
     assert np.all(np.abs(est - truth) < 3.0 * sd), (est, sd, truth)
+
+
+# ---- regression (session 6): an aiding epoch a fraction of an IMU sample before a GNSS fix dropped the fix
+
+
+@pytest.mark.parametrize("name", sorted(ERROR_MODELS))
+def test_no_gnss_fix_is_dropped_behind_a_constraint_epoch(drive_factory, name):
+    """The constraint epochs run at 2 Hz from the first GNSS update on; a receiver whose clock runs slow against
+    the IMU's (here 0.1 ppm, the n380's SystemTov maps to GPS time at -18.3 ppm) puts every fix a little after
+    one of them, on the same IMU sample.  The driver took the constraint there and then skipped the fix as
+    "already reached": on the n380 drives every fix after the alignment (forward 0.2 -> 91.6 m), on the rtklib
+    drive 512 of 2027.  Every fix inside the IMU span must give its position and velocity update."""
+    from bins500_graph.filter.forward import run_forward
+
+    rec = drive_factory("demo", duration_s=150.0, align_s=30.0, imu_rate_hz=100.0, sensor="mems", seed=1)
+    g = rec.gnss.copy()
+    t = g.index.to_numpy(float)
+    g.index = pd.Index(t + 1e-7 * (t - t[0]), name=g.index.name)
+    drifted = dataclasses.replace(rec, gnss=g)
+    res = run_forward(drifted, {"filter": {"model": name}})
+    kinds = res.innovations["kind"].value_counts()
+    t_imu_end = float(rec.imu.index[-1])
+    expected = int(((g.index > res.t_nav_start_s) & (g.index <= t_imu_end)).sum())
+    assert res.info["land_aiding"]["nhc"] and kinds.get("nhc", 0) > 100
+    assert kinds.get("gnss_pos", 0) == expected and kinds.get("gnss_vel", 0) == expected, (kinds, expected)
+    assert len(res.epochs) == expected
+    # and the GNSS-aided solution stays on truth (every fix dropped: tens of metres after 100 s of NHC only)
+    from bins500_graph.evaluation.metrics import navigation_errors
+
+    err = navigation_errors(res.trajectory[res.trajectory.index > res.t_nav_start_s + 10.0], rec.truth)
+    assert float(np.sqrt(np.mean(err["pos_h"] ** 2))) < 1.0

@@ -96,6 +96,10 @@ class NavState:
     gaps: GapCrossing
     protection: Protection
     next: int = 0
+    #: the sample count an aiding epoch brought the model to (-1: the last epoch was a GNSS one); a GNSS epoch
+    #: on that same IMU sample is still taken (an aiding epoch a fraction of a sample before a fix must not
+    #: drop the fix: at 2 Hz constraint epochs and 1 Hz fixes a slow clock drift put every fix behind one)
+    aiding_k: int = -1
 
     @classmethod
     def start(cls, model: ErrorModel, ctx: RunContext, updater: RobustUpdater, t_nav_start: float) -> "NavState":
@@ -166,8 +170,8 @@ class ForwardRun:
         st, ctx = self.state, self.ctx
         pr = st.protection
         return {"model": self.model.snapshot(), "small": copy.deepcopy(
-                    (self.updater, self.monitor, st.clock.sig, st.clock.t_prev, st.gaps.p, st.next, ctx.info,
-                     ctx.modes, self.model.F)),
+                    (self.updater, self.monitor, st.clock.sig, st.clock.t_prev, st.gaps.p, st.next, st.aiding_k,
+                     ctx.info, ctx.modes, self.model.F)),
                 "protection": copy.deepcopy((pr.n_seen, pr.runs, pr.n_reinit, pr.good, pr.good_t)),
                 "land": copy.deepcopy(self.land.mutable()),
                 "n_clock": len(st.clock.rows), "n_used": len(st.used_times), "n_innov": len(ctx.recorder.innov),
@@ -177,7 +181,7 @@ class ForwardRun:
         """Return to ``snap`` and go on with ``gnss_mask`` (which must keep every epoch processed so far)."""
         self.model.restore(snap["model"])
         st, ctx = self.state, self.ctx
-        (self.updater, self.monitor, st.clock.sig, st.clock.t_prev, st.gaps.p, st.next, info,
+        (self.updater, self.monitor, st.clock.sig, st.clock.t_prev, st.gaps.p, st.next, st.aiding_k, info,
          ctx.modes, self.model.F) = copy.deepcopy(snap["small"])
         ctx.info.clear()
         ctx.info.update(info)
@@ -302,10 +306,12 @@ def navigate(model: ErrorModel, ctx: RunContext, updater: RobustUpdater, monitor
                 break
             clock.propagate(model.F, float(tg))
             land.apply(int(kind), int(gi), model, updater, monitor, ctx.recorder, float(tg), use_robust, clock)
+            state.aiding_k = model.k
             continue
         i1 = int(np.searchsorted(t, tg, side="right"))
-        if i1 <= model.k:
-            continue
+        if i1 < model.k or (i1 == model.k and state.aiding_k != model.k):
+            continue  # behind the model, or a second fix on the sample of the last one
+        state.aiding_k = -1
         gaps.cross_before(model, i1)  # IMU gaps before this epoch: widen P across each
         model.run_to(i1)
         if model.k >= len(t) and tg > t[-1]:
