@@ -4,6 +4,7 @@ calibration consistency between the unit's two drives.
 Usage::
 
     .venv/bin/python bench/bench_onav.py        # needs: pip install onavdata==0.2.5 (extra `onav`)
+    .venv/bin/python bench/bench_onav.py --reuse  # the recordings imported by an earlier run
 
 For each drive of the installed package (read in place, never copied):
 ``bins500 import onav --drive NAME --installation calib/installations/onav-n380-car.yaml --reference REF``
@@ -38,6 +39,7 @@ BINS500 = str(Path(sys.executable).with_name("bins500"))
 CONFIG = HERE / "onav_filter.yaml"
 INSTALLATION = ROOT / "calib" / "installations" / "onav-n380-car.yaml"
 SETTLE_S = 30.0  # after the navigation start
+MOVING_SPEED_MPS = 1.0  # "while moving": the unit's own ground speed above this
 BIAS_NAMES = ("gyro_bias_x_dph", "gyro_bias_y_dph", "gyro_bias_z_dph", "accel_bias_x_mg", "accel_bias_y_mg",
               "accel_bias_z_mg")
 
@@ -82,6 +84,11 @@ def compare(traj, ref, t_from: float) -> dict:
         out[f"{name}_sd_unit_median_deg"] = float(np.degrees(np.median(sd[f"sd_{name}"])))
         out[f"{name}_over_sd_rms"] = float(np.sqrt(np.mean(z ** 2)))
         out[f"{name}_within_3sd"] = float(np.mean(z < 3.0))
+    # issue 16's acceptance: heading against the unit's while moving (the unit's ground speed)
+    speed = np.hypot(np.interp(t, tt, ref["vel_n"].to_numpy(float)), np.interp(t, tt, ref["vel_e"].to_numpy(float)))
+    moving = speed > MOVING_SPEED_MPS
+    out["heading_moving_rms_deg"] = (float(np.degrees(np.sqrt(np.mean(att["heading"][moving] ** 2))))
+                                     if moving.any() else float("nan"))
     return out
 
 
@@ -148,7 +155,13 @@ def standstills(rec, ref) -> list[dict]:
 def main() -> int:
     from bins500_graph.io.importers.onav import installed_drives
 
-    if "--markdown-only" in sys.argv[1:]:  # rewrite onav.md from the last onav.json (no import, no calibrate)
+    args = sys.argv[1:]
+    if "-h" in args or "--help" in args:
+        print("usage: bench_onav.py [--reuse] [--markdown-only]\n  --reuse          take $TMPDIR/bins500_bench_onav/NAME.mcap "
+              "and NAME.reference.parquet where both exist (no import)\n  --markdown-only  rewrite onav.md from the "
+              "last onav.json")
+        return 0
+    if "--markdown-only" in args:  # rewrite onav.md from the last onav.json (no import, no calibrate)
         write_markdown(json.loads((OUT / "onav.json").read_text()))
         return 0
 
@@ -170,11 +183,12 @@ def main() -> int:
     for name in drives:
         rec_path, ref_path = work / f"{name}.mcap", work / f"{name}.reference.parquet"
         t0 = time.perf_counter()
-        proc = subprocess.run([BINS500, "import", "onav", "--drive", name, "--installation", str(INSTALLATION),
-                               "--reference", str(ref_path), "-o", str(rec_path), "--force"], cwd=ROOT,
-                              capture_output=True, text=True)
-        if proc.returncode != 0:
-            raise SystemExit(proc.stderr)
+        if not ("--reuse" in args and rec_path.is_file() and ref_path.is_file()):
+            proc = subprocess.run([BINS500, "import", "onav", "--drive", name, "--installation", str(INSTALLATION),
+                                   "--reference", str(ref_path), "-o", str(rec_path), "--force"], cwd=ROOT,
+                                  capture_output=True, text=True)
+            if proc.returncode != 0:
+                raise SystemExit(proc.stderr)
         t_import = time.perf_counter() - t0
         rec = read_recording(rec_path)
         ref = pd.read_parquet(ref_path)
@@ -211,7 +225,8 @@ def write_markdown(r: dict) -> None:
              "- import: `bins500 import onav --drive NAME --installation calib/installations/onav-n380-car.yaml "
              "--reference REF.parquet -o REC.mcap`; then `calibrate()` with `bench/onav_filter.yaml`",
              f"- comparison from the navigation start + {SETTLE_S:g} s, at the smoother keyframes (1 s and GNSS epochs); "
-             "reference = the unit's INS/GNSS solution in navigation mode (InsMode 4) with its stated sigma", ""]
+             "reference = the unit's INS/GNSS solution in navigation mode (InsMode 4) with its stated sigma; "
+             f"moving: the unit's ground speed above {MOVING_SPEED_MPS:g} m/s", ""]
     for name in names:
         d = r[name]
         lines += [f"## {name}", "",
@@ -219,8 +234,9 @@ def write_markdown(r: dict) -> None:
                   f"({(d['alignment'] or {}).get('kind', '?')} alignment); calibrate {d['calibrate_s']:.0f} s, LM "
                   f"{(d['solver'] or {}).get('iterations')} iterations.", "",
                   "| solution | horizontal: RMS / median / 95 % | unit's sd (median) | median err/sd | within 3 sd | "
-                  "roll RMS (err/sd RMS) | pitch RMS (err/sd RMS) | heading RMS (err/sd RMS) | unit's sd roll/pitch/heading |",
-                  "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+                  "roll RMS (err/sd RMS) | pitch RMS (err/sd RMS) | heading RMS (err/sd RMS) | heading RMS moving | "
+                  "unit's sd roll/pitch/heading |",
+                  "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
         for sol in ("forward", "smoothed"):
             c = d[sol]
             lines.append(
@@ -228,6 +244,7 @@ def write_markdown(r: dict) -> None:
                 f"{c['sd_h_unit_median_m']:.2f} m | {c['pos_h_over_sd_median']:.2f} | {100 * c['pos_h_within_3sd']:.0f} % | "
                 f"{c['roll_rms_deg']:.3f} deg ({c['roll_over_sd_rms']:.1f}) | {c['pitch_rms_deg']:.3f} deg "
                 f"({c['pitch_over_sd_rms']:.1f}) | {c['heading_rms_deg']:.3f} deg ({c['heading_over_sd_rms']:.1f}) | "
+                f"{c.get('heading_moving_rms_deg', float('nan')):.3f} deg | "
                 f"{c['roll_sd_unit_median_deg']:.3f} / {c['pitch_sd_unit_median_deg']:.3f} / "
                 f"{c['heading_sd_unit_median_deg']:.3f} deg |")
         lines.append("")

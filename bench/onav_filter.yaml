@@ -26,12 +26,6 @@ filter:
   gnss:
     pos_sd_floor_m: 0.3
     vel_sd_floor_mps: 0.03
-  nhc:
-    # the non-holonomic constraint (on by default for a land vehicle) degrades both n380 drives: forward
-    # horizontal RMS against the unit's solution 0.16 -> 4.3 m and 0.20 -> 91.6 m, heading 0.27 -> 1.7 and
-    # 0.22 -> 13.5 deg (measured 2026-12-18 with this file); the cause is not found (docs/real-data.md,
-    # section 2), so it is off for these drives
-    enabled: false
 prefilter:
   predictor: two_sided
   predictor_half_window_samples: 4
