@@ -361,9 +361,28 @@ def test_no_gnss_fix_is_dropped_behind_a_constraint_epoch(drive_factory, name):
     expected = int(((g.index > res.t_nav_start_s) & (g.index <= t_imu_end)).sum())
     assert res.info["land_aiding"]["nhc"] and kinds.get("nhc", 0) > 100
     assert kinds.get("gnss_pos", 0) == expected and kinds.get("gnss_vel", 0) == expected, (kinds, expected)
-    assert len(res.epochs) == expected
+    assert len(res.epochs) == expected and "gnss_epochs_skipped" not in res.info
     # and the GNSS-aided solution stays on truth (every fix dropped: tens of metres after 100 s of NHC only)
     from bins500_graph.evaluation.metrics import navigation_errors
 
     err = navigation_errors(res.trajectory[res.trajectory.index > res.t_nav_start_s + 10.0], rec.truth)
     assert float(np.sqrt(np.mean(err["pos_h"] ** 2))) < 1.0
+
+
+def test_a_second_fix_on_the_same_imu_sample_is_counted_and_warned(drive_factory, caplog):
+    """The one GNSS fix the driver still skips, a second one on the IMU sample of the previous fix, is counted in
+    ``info["gnss_epochs_skipped"]`` with a warning (never silent)."""
+    import logging
+
+    from bins500_graph.filter.forward import run_forward
+
+    rec = drive_factory("demo", duration_s=150.0, align_s=30.0, imu_rate_hz=100.0, sensor="mems", seed=1)
+    g = rec.gnss
+    k = int(np.searchsorted(g.index.to_numpy(float), 100.0))
+    extra = g.iloc[[k]].copy()
+    extra.index = pd.Index([float(g.index[k]) + 1e-4], name=g.index.name)  # 0.1 ms later: the same 10 ms sample
+    doubled = dataclasses.replace(rec, gnss=pd.concat([g, extra]).sort_index())
+    with caplog.at_level(logging.WARNING, logger="bins500_graph.filter.driver"):
+        res = run_forward(doubled, {"filter": {"nhc": {"enabled": False}}})
+    assert res.info["gnss_epochs_skipped"] == 1
+    assert "1 GNSS fixes fell on the IMU sample of an earlier fix" in caplog.text

@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import logging
 import time
 from dataclasses import dataclass
 from typing import Any, Mapping
@@ -60,6 +61,8 @@ from bins500_graph.filter.sensors import sensor_prior_sd
 from bins500_graph.filter.update import Recorder, update
 from bins500_graph.filter.wander17.model import Wander17Model
 from bins500_graph.prefilter.stage import CleanImu
+
+log = logging.getLogger(__name__)
 
 #: the error models by their ``filter.model`` name
 ERROR_MODELS: dict[str, type] = {PhiModel.name: PhiModel, Wander17Model.name: Wander17Model}
@@ -238,6 +241,9 @@ class ForwardRun:
                                    st.gnss.max_gap_s)
         clock_filter = time.perf_counter()
         ctx.info["land_aiding"] = self.land.info()
+        if ctx.info.get("gnss_epochs_skipped"):
+            log.warning("forward filter: %d GNSS fixes fell on the IMU sample of an earlier fix and were not used",
+                        ctx.info["gnss_epochs_skipped"])
         result = assemble(model, self.rec, self.imu, mode_df, ctx.recorder, self.state.epochs, ctx.info,
                           self.t_nav_start, self.monitor, self.state.clock.rows, self.land.used_standstills())
         check_finite(result.trajectory, self.t_nav_start)
@@ -310,7 +316,9 @@ def navigate(model: ErrorModel, ctx: RunContext, updater: RobustUpdater, monitor
             continue
         i1 = int(np.searchsorted(t, tg, side="right"))
         if i1 < model.k or (i1 == model.k and state.aiding_k != model.k):
-            continue  # behind the model, or a second fix on the sample of the last one
+            # behind the model, or a second fix on the sample of the last one: counted, never silent
+            ctx.info["gnss_epochs_skipped"] = ctx.info.get("gnss_epochs_skipped", 0) + 1
+            continue
         state.aiding_k = -1
         gaps.cross_before(model, i1)  # IMU gaps before this epoch: widen P across each
         model.run_to(i1)
