@@ -386,3 +386,37 @@ def test_a_second_fix_on_the_same_imu_sample_is_counted_and_warned(drive_factory
         res = run_forward(doubled, {"filter": {"nhc": {"enabled": False}}})
     assert res.info["gnss_epochs_skipped"] == 1
     assert "1 GNSS fixes fell on the IMU sample of an earlier fix" in caplog.text
+
+
+def test_n380_stoplight_drive_with_the_constraint_keeps_every_fix():
+    """The real drive the defect was found on (onavdata HGuide n380, 156 s; skipped without onavdata): with the
+    package defaults the installation's ``vehicle: land`` turns the constraint on, and every fix after the
+    navigation start must still update; against the unit's own solution (a reference, not truth) the forward
+    horizontal RMS from 30 s after the navigation start was 4.3 m with the fixes dropped, 0.18 m measured after
+    the fix (bound 0.5 m: below the unit's own median position sigma, 0.72 m)."""
+    from pathlib import Path
+
+    from bins500_graph.base.earth import radii
+    from bins500_graph.filter.forward import run_forward
+    from bins500_graph.io.importers.onav import installed_drives, load_onav
+
+    drives = installed_drives()
+    name = "2021-03-29-automotive-stoplight-to-stoplight"
+    if name not in drives:
+        pytest.skip("onavdata is not installed (pip install onavdata==0.2.5)")
+    inst = Path(__file__).resolve().parents[1] / "calib" / "installations" / "onav-n380-car.yaml"
+    drive = load_onav(drives[name], installation=inst)
+    rec, ref = drive.recording, drive.reference
+    res = run_forward(rec, None)
+    kinds = res.innovations["kind"].value_counts()
+    t_g = rec.gnss.index.to_numpy(float)
+    expected = int(((t_g > res.t_nav_start_s) & (t_g <= float(rec.imu.index[-1]))).sum())
+    assert res.info["land_aiding"]["nhc"] and kinds.get("nhc", 0) > 50
+    assert kinds.get("gnss_pos", 0) == expected > 50
+    tr = res.trajectory[res.trajectory.index > res.t_nav_start_s + 30.0]
+    t, tt = tr.index.to_numpy(float), ref.index.to_numpy(float)
+    lat = np.interp(t, tt, ref["lat"].to_numpy(float))
+    r_n, r_e = radii(lat)
+    dn = (tr["lat"].to_numpy(float) - lat) * r_n
+    de = (tr["lon"].to_numpy(float) - np.interp(t, tt, ref["lon"].to_numpy(float))) * r_e * np.cos(lat)
+    assert float(np.sqrt(np.mean(dn ** 2 + de ** 2))) < 0.5
