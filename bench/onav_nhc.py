@@ -4,10 +4,11 @@ own solution.
 Usage::
 
     .venv/bin/python bench/bench_onav.py              # imports the drives into $TMPDIR/bins500_bench_onav once
-    .venv/bin/python bench/onav_nhc.py [--config bench/onav_filter.yaml]   # default: the package defaults
+    .venv/bin/python bench/onav_nhc.py [--config bench/onav_filter.yaml] [--tune auto]   # default: package defaults
 
 For each drive (``NAME.mcap`` and ``NAME.reference.parquet`` from ``bench_onav.py``), :func:`run_forward` with
-the configuration and ``filter.nhc.enabled`` false / auto (auto: on, the installation says ``vehicle: land``);
+the configuration (with ``--tune auto``: the noise identified from the drive's standstills, as ``bins500 evaluate
+--tune auto``) and ``filter.nhc.enabled`` false / auto (auto: on, the installation says ``vehicle: land``);
 from 30 s after the navigation start (the first ``ins_gnss`` row): horizontal RMS against the unit's position,
 heading RMS against the unit's heading over all rows and while moving (the unit's ground speed above 1 m/s),
 the GNSS position updates taken (of the fixes after the navigation start) and the re-initialisations.
@@ -61,18 +62,20 @@ def main() -> int:
 
     import pandas as pd
 
+    from bins500_graph.cli.commands.tuning import apply_tune
     from bins500_graph.config import load_config
     from bins500_graph.io.mcap import read_recording
 
     logging.disable(logging.WARNING)
     args = sys.argv[1:]
     cfg_path = args[args.index("--config") + 1] if "--config" in args else None
+    tune = args[args.index("--tune") + 1] if "--tune" in args else None
     work = Path(os.environ.get("TMPDIR", "/tmp")) / "bins500_bench_onav"
     drives = sorted(p.name[:-len(".mcap")] for p in work.glob("*.mcap"))
     if not drives:
         print(f"skipped: no recordings in {work} (run bench/bench_onav.py first)")
         return 0
-    print(f"configuration: {cfg_path or 'package defaults'}; from the navigation start + {SETTLE_S:g} s; moving: the "
+    print(f"configuration: {cfg_path or 'package defaults'}{' --tune ' + tune if tune else ''}; from the navigation start + {SETTLE_S:g} s; moving: the "
           f"unit's ground speed > {MOVING_SPEED_MPS:g} m/s\n")
     print("| drive | NHC | horizontal RMS [m] | heading RMS [deg] | heading RMS moving [deg] | GNSS position updates "
           "/ fixes | NHC updates | re-initialisations | CPU [s] |")
@@ -81,7 +84,10 @@ def main() -> int:
         rec = read_recording(work / f"{name}.mcap")
         ref = pd.read_parquet(work / f"{name}.reference.parquet")
         for nhc in (False, "auto"):
-            m = measure(rec, ref, load_config(cfg_path, overrides={"filter": {"nhc": {"enabled": nhc}}}))
+            cfg = load_config(cfg_path, overrides={"filter": {"nhc": {"enabled": nhc}, "tune": tune}})
+            if tune:
+                cfg, _ = apply_tune(rec, cfg)
+            m = measure(rec, ref, cfg)
             print(f"| {name[:10]} | {'on' if nhc else 'off'} | {m['pos_h_rms_m']:.2f} | {m['heading_rms_deg']:.2f} | "
                   f"{m['heading_moving_rms_deg']:.2f} | {m['gnss_pos']} / {m['fixes']} | {m['nhc']} | {m['reinit']} | "
                   f"{m['cpu_s']:.1f} |", flush=True)
