@@ -54,6 +54,30 @@ Semi-natural testing of the software of the BINS-500 inertial-satellite navigati
 fibre-optic gyros (the paper this product implements; ``../shared/seed``).
 """
 
+import os
+
 from bins500_graph._version import __version__
 
 __all__ = ["__version__"]
+
+
+def _numpy_without_huge_pages() -> None:
+    """Stop numpy from asking the kernel for transparent huge pages for its large arrays.
+
+    numpy ``madvise``s every array of 4 MB or more for huge pages.  Where the kernel's THP ``defrag``
+    setting is ``madvise`` (the Debian default, and the CI machines'), each first touch of such an array
+    may stall in direct memory compaction: on a 1 h 1 kHz ``calibrate`` that was 16.3 s of system time
+    beside 15.8 s of user time; without the advice 1.9 s (docs/benchmarks.md, "Huge pages").  The
+    arrays and results are unchanged; only the kernel's page size for them is.  ``BINS500_NUMPY_HUGEPAGE=1``
+    keeps numpy's own behaviour (as does numpy's ``NUMPY_MADVISE_HUGEPAGE`` when it is set).
+    """
+    if os.environ.get("BINS500_NUMPY_HUGEPAGE") == "1" or "NUMPY_MADVISE_HUGEPAGE" in os.environ:
+        return
+    try:
+        from numpy._core.multiarray import _set_madvise_hugepage
+    except ImportError:  # a numpy without the switch: nothing to turn off
+        return
+    _set_madvise_hugepage(False)
+
+
+_numpy_without_huge_pages()
