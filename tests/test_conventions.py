@@ -106,3 +106,12 @@ def test_quaternion_algebra(rng):
 def test_skew():
     a, b = np.array([1.0, -2.0, 0.5]), np.array([0.3, 0.1, -4.0])
     np.testing.assert_allclose(tf.skew(a) @ b, np.cross(a, b))
+
+
+def test_cross3_is_numpy_cross_bit_for_bit():
+    rng = np.random.default_rng(3)
+    for _ in range(500):
+        scale = 10.0 ** rng.uniform(-6, 6, size=2)
+        a, b = rng.normal(size=3) * scale[0], rng.normal(size=3) * scale[1]
+        assert np.array_equal(tf.cross3(a, b), np.cross(a, b))
+    assert np.array_equal(tf.cross3([1, 0, 0], [0, 1, 0]), [0.0, 0.0, 1.0])  # lists and ints too

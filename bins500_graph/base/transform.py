@@ -19,10 +19,22 @@ import numpy as np
 from bins500_graph.base.earth import WGS84_A, WGS84_B, WGS84_E2
 
 __all__ = [
-    "skew", "wrap_angle", "rpy_to_R", "R_to_rpy", "quat_to_R", "R_to_quat", "rpy_to_quat",
+    "skew", "cross3", "wrap_angle", "rpy_to_R", "R_to_rpy", "quat_to_R", "R_to_quat", "rpy_to_quat",
     "quat_to_rpy", "quat_multiply", "quat_conjugate", "rotvec_to_quat", "quat_to_rotvec",
     "lla_to_ecef", "ecef_to_lla", "R_en", "lla_to_ned", "ned_to_lla",
 ]
+
+
+def cross3(a, b) -> np.ndarray:
+    """``np.cross(a, b)`` of two single 3-vectors, without numpy's axis handling.
+
+    The same products and differences in the same order (bit-identical results); about 20x faster per call,
+    which matters where the per-update and per-factor Python code calls it tens of thousands of times (a
+    20-min drive's smoother build made 45,000 calls of ``np.cross``, 3.3 s).
+    """
+    a0, a1, a2 = float(a[0]), float(a[1]), float(a[2])
+    b0, b1, b2 = float(b[0]), float(b[1]), float(b[2])
+    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
 
 
 def skew(vec: np.ndarray) -> np.ndarray:

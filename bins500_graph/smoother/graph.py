@@ -51,7 +51,7 @@ from bins500_graph.smoother.factors.zero_velocity_factor import (make_known_posi
                                                                  make_zero_rotation_factor,
                                                                  make_zero_velocity_factor)
 from bins500_graph.smoother.preintegration import preintegrate
-from bins500_graph.base.transform import R_en, ecef_to_lla, lla_to_ecef, rpy_to_R
+from bins500_graph.base.transform import R_en, cross3, ecef_to_lla, lla_to_ecef, rpy_to_R
 from bins500_graph.base.units import DEG_TO_RAD, DPH_TO_RPS, MG_TO_MPS2
 
 log = logging.getLogger(__name__)
@@ -395,7 +395,7 @@ def build_graph(rec: Recording, imu: CleanImu, initial: pd.DataFrame, settings: 
                 meas = Rg[e] @ vel_gn[e]
                 factor = make_gnss_velocity_factor(pose_key(k), vel_key(k), meas, lever, omega_eb_b, noise)
                 batch.add_gnss("gnss_velocity", add(factor, "gnss_velocity"), factor, k, int(epoch_of[e]), meas,
-                               np.cross(omega_eb_b, lever))
+                               cross3(omega_eb_b, lever))
                 gnss_vel_t.append(t_gnss[e])
                 n_vel += 1
 

@@ -18,7 +18,7 @@ from numba import njit
 
 from bins500_graph.base import earth
 from bins500_graph.base.earth import OMEGA_IE
-from bins500_graph.base.transform import skew
+from bins500_graph.base.transform import cross3, skew
 from bins500_graph.filter.alignment import earth_rate_observation
 from bins500_graph.filter.kernels import ACC_DTH, ACC_T, mounted_R_vb, skew_into
 from bins500_graph.filter.model_base import ModelBase
@@ -50,7 +50,7 @@ def rows_gnss_vel(model: ModelBase, obs: GnssVelocity) -> Rows:
     w_ie = np.array(earth.earth_rate_n(lat), float)
     w_en = np.array(earth.transport_rate_n(lat, h, nav[NAV_VEL][0], nav[NAV_VEL][1]), float)
     omega_nb_b = model.omega_ib_b() - R_nb.T @ (w_ie + w_en)
-    u_n = R_nb @ np.cross(omega_nb_b, obs.lever_b)
+    u_n = R_nb @ cross3(omega_nb_b, obs.lever_b)
     z = nav[NAV_VEL] + u_n - obs.vel_n
     H = np.zeros((3, model.n))
     H[:, lay["vel"]] = np.eye(3)

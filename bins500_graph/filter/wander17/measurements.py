@@ -29,6 +29,7 @@ from numba import njit
 
 from bins500_graph.base import earth
 from bins500_graph.base.earth import OMEGA_IE
+from bins500_graph.base.transform import cross3
 from bins500_graph.filter.kernels import ACC_DTH, ACC_T, mounted_R_vb
 from bins500_graph.filter.model_base import ModelBase
 from bins500_graph.filter.protocol import (EarthRate, GnssPosition, GnssVelocity, KnownPosition, NonHolonomic,
@@ -125,7 +126,7 @@ def obs_gnss_velocity(nav, vel_ned, sd_ned, omega_ib_b, n, lay, lever_b):
     w_ie_w = earth.OMEGA_IE * R_ew[2, :]
     omega_eb_b = np.asarray(omega_ib_b, float) - R_wb.T @ w_ie_w
     lever_b = np.asarray(lever_b, float)
-    u_w = R_wb @ np.cross(omega_eb_b, lever_b)
+    u_w = R_wb @ cross3(omega_eb_b, lever_b)
     v_enu = np.array([vel_ned[1], vel_ned[0], -vel_ned[2]])
     vw = nav[W.WVEL] + u_w
     z = R_gw @ vw - v_enu

@@ -18,6 +18,8 @@ import numpy as np
 
 import gtsam
 
+from bins500_graph.base.transform import cross3
+
 
 def make_gnss_velocity_factor(pose_key: int, vel_key: int, vel_ant_e: np.ndarray,
                               lever_b: np.ndarray, omega_eb_b: np.ndarray,
@@ -32,7 +34,7 @@ def make_gnss_velocity_factor(pose_key: int, vel_key: int, vel_ant_e: np.ndarray
     noise : gtsam noise model of dimension 3
     """
     meas = np.array(vel_ant_e, dtype=float)
-    a = np.cross(np.asarray(omega_eb_b, float), np.asarray(lever_b, float))
+    a = cross3(omega_eb_b, lever_b)
     a_x = np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
     eye3 = np.eye(3)
 

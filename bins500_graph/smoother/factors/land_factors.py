@@ -28,7 +28,7 @@ import numpy as np
 
 import gtsam
 
-from bins500_graph.base.transform import skew
+from bins500_graph.base.transform import cross3, skew
 
 MOUNT_EPS_RAD = 1e-6  # central-difference step of the mounting columns [rad]
 
@@ -59,7 +59,7 @@ def make_land_velocity_factor(kind: str, pose_key: int, vel_key: int, R_vb: np.n
         raise ValueError(f"unknown land factor kind {kind!r}")
     rows = [1, 2] if kind == "nhc" else [0]
     R_vb = np.asarray(R_vb, float)
-    rot_lever = np.cross(np.asarray(omega_eb_b, float), np.asarray(lever_ref_b, float))
+    rot_lever = cross3(omega_eb_b, lever_ref_b)
     keys = [int(pose_key), int(vel_key)]
     if mount_key is not None:
         keys.append(int(mount_key))
