@@ -18,6 +18,8 @@ import dataclasses
 import numpy as np
 import pytest
 
+import gtsam
+
 from bins500_graph.calibration.file import calibration_for
 from bins500_graph.config import load_config
 from bins500_graph.config.smoother import SmootherSettings
@@ -226,3 +228,39 @@ def test_first_keyframe_block_from_the_smoothers_marginals_equals_the_rebuilt_gr
     import dataclasses
 
     assert smoother_blocks(dataclasses.replace(sm, bias_calibration_covariance_first=None), st) is None
+
+
+def test_batched_land_factors_are_gtsams(drive_factory):
+    """The non-holonomic and odometer factors through the compiled family against gtsam's linearisation of
+    the same CustomFactors (a land drive with a wheel-speed table: both kinds present)."""
+    from bins500_graph.smoother.batch import BatchedLinearizer
+    from bins500_graph.smoother.graph import build_graph
+    from bins500_graph.smoother.initial import forward_initial
+
+    rec = drive_factory("demo", duration_s=420.0, align_s=120.0, imu_rate_hz=100.0, seed=2, odometer=True)
+    cfg = load_config()
+    cal = calibration_for(rec, None)
+    imu = clean_imu(rec, cal, cfg)
+    fwd = run_forward(rec, cfg, cal, imu=imu)
+    sg = build_graph(rec, imu, forward_initial(fwd), SmootherSettings.from_config(cfg), cal)
+    lin = BatchedLinearizer(sg.graph, sg.keepalive, sg.batch)
+    n_kind = {k: sum(t == k for t in sg.factor_types) for k in ("nhc", "odometer")}
+    assert n_kind["nhc"] > 100 and n_kind["odometer"] > 100
+    assert {k: len(v.kf) for k, v in lin.land.items()} == n_kind  # every one batched, none left to gtsam
+    assert not set(sg.factor_types[p] for p in lin.rest_positions) & {"nhc", "odometer"}
+    # away from the solution (positions and velocities perturbed) so that the Huber kernel reweights some
+    values = gtsam.Values(sg.values)
+    rng = np.random.default_rng(5)
+    for k in range(lin.N):
+        values.update(3 * k + 1, values.atVector(3 * k + 1) + rng.normal(0.0, 0.3, 3))
+    H0, g0, bb0, H1, g1, bb1 = _linear_systems(sg, lin, values)
+    assert np.max(np.abs(H1 - H0)) <= 1e-12 * np.max(np.abs(H0))
+    assert np.max(np.abs(g1 - g0)) <= 1e-12 * np.max(np.abs(g0))
+    assert bb1 == pytest.approx(bb0, rel=1e-12)
+    assert lin.error(values) == pytest.approx(sg.graph.error(values), rel=1e-12)
+    for kind in ("nhc", "odometer"):
+        e_gt = np.array([np.asarray(sg.keepalive[p].noiseModel().noise().whiten(sg.keepalive[p].unwhitenedError(values)))
+                         for p, t in enumerate(sg.factor_types) if t == kind])
+        e_b = lin.whitened_residuals(values)[kind]
+        np.testing.assert_allclose(e_b, e_gt, rtol=1e-12, atol=1e-12)
+        assert np.mean(np.linalg.norm(e_b, axis=1) > lin.land_threshold) > 0.05  # the kernel reweights some

@@ -55,6 +55,7 @@ KERNELS: tuple[tuple[str, str, str, tuple, float], ...] = (
     ("phi", "smoother.covariance", "_factor_kernel", (F3, F3, F3, f8), 2.5),
     ("phi", "prefilter.spikes", "spikes_two_sided", (F1, F1, B1, I1, F1, F1, i8, f8, i8, b1, I1, F1), 2.3),
     ("phi", "smoother.batch", "_gnss_rows", (I1, F3, F2, F2, F2, F3, b1), 2.1),
+    ("phi", "smoother.batch", "_land_rows", (I1, F3, F2, F2, F2, F1, F3, i8), 1.5),
     ("phi", "prefilter.predictor", "residuals_and_blocks", (F1, B1, I1, F1, i8, i8), 1.7),
     ("phi", "smoother.covariance", "_marginal_kernel", (F3, F3), 1.0),
     ("phi", "smoother.covariance", "_chain_solve_kernel", (F3, F3, F2), 0.7),

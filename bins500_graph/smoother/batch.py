@@ -4,7 +4,8 @@ Every LM iteration linearises the graph once and evaluates its error at least on
 ``gtsam.NonlinearFactorGraph.linearize`` each ``CustomFactor`` is one Python callback (about 60 us
 for the IMU factor), which made the callbacks most of the smoother's time: 5,000 of them per pass on a
 30-min drive, 15-20 passes per solve.  The three families of Python factors the graph is made of
-(IMU, GNSS position, GNSS velocity) are therefore also kept as arrays (:class:`FactorBatch`, filled by
+(IMU, GNSS position, GNSS velocity, and the land vehicle's non-holonomic and odometer factors) are
+therefore also kept as arrays (:class:`FactorBatch`, filled by
 :func:`bins500_graph.smoother.graph.build_graph` next to the gtsam factors) and evaluated here in one
 compiled loop per family, with the *same* residual kernel the factors call
 (:func:`~bins500_graph.smoother.factors.imu_factor.imu_residual`) and the same whitening matrix (the
@@ -74,6 +75,21 @@ class GnssRows:
 
 
 @dataclass
+class LandRows:
+    """Non-holonomic (``r = (M u)[1:3]``) or odometer (``r = (M u)[0] - speed``) factors as arrays, with
+    ``u = R^T v + omega_eb_b x l_ref`` (:mod:`bins500_graph.smoother.factors.land_factors`; the mounting
+    ``M`` fixed, one for the drive).  ``term``: ``omega_eb_b x l_ref``; ``offset``: the measured speed."""
+
+    kf: list = field(default_factory=list)
+    term: list = field(default_factory=list)
+    offset: list = field(default_factory=list)
+    W: list = field(default_factory=list)
+
+
+LAND_ROWS = {"nhc": (1, 2), "odometer": (0, 1)}  # kind -> (first row of M u, number of rows)
+
+
+@dataclass
 class FactorBatch:
     """The batched families of one graph and the graph positions of their gtsam factors."""
 
@@ -84,6 +100,9 @@ class FactorBatch:
     imu: ImuRows = field(default_factory=ImuRows)
     gnss_position: GnssRows = field(default_factory=GnssRows)
     gnss_velocity: GnssRows = field(default_factory=GnssRows)
+    land: dict = field(default_factory=lambda: {kind: LandRows() for kind in LAND_ROWS})
+    land_M: np.ndarray | None = None  # the mounted IMU-to-vehicle rotation of every land factor
+    land_threshold: float = 1.0  # their Huber threshold
     positions: list = field(default_factory=list)  # graph positions of the batched factors
 
     @staticmethod
@@ -112,6 +131,20 @@ class FactorBatch:
         r.epoch.append(epoch)
         r.meas.append(np.asarray(meas, float))
         r.term.append(np.asarray(term, float))
+        r.W.append(self.whitening(factor))
+        self.positions.append(position)
+
+    def add_land(self, kind: str, position: int, factor, k: int, M, term, offset: float, threshold: float) -> None:
+        """A land factor (Huber-robust) of keyframe ``k``; every one of a graph shares ``M`` and ``threshold``."""
+        M = np.asarray(M, float)
+        if self.land_M is None:
+            self.land_M, self.land_threshold = M, float(threshold)
+        elif not (np.array_equal(M, self.land_M) and float(threshold) == self.land_threshold):
+            raise Bins500Error("smoother: land factors with different mountings or thresholds cannot be batched")
+        r = self.land[kind]
+        r.kf.append(k)
+        r.term.append(np.asarray(term, float))
+        r.offset.append(float(offset))
         r.W.append(self.whitening(factor))
         self.positions.append(position)
 
@@ -185,6 +218,30 @@ def _gnss_rows(kf, R, p_or_v, meas, term, W, velocity):
 
 
 @njit(cache=True)
+def _land_rows(kf, R, v, M, term, offset, W, first):
+    """Whitened residuals (n, d) and Jacobians (n, d, 9) [pose 6, vel 3] of land factors, rows
+    ``first .. first + d`` of ``M (R^T v + term)`` minus ``offset``."""
+    n, d = kf.shape[0], W.shape[1]
+    e_out = np.zeros((n, d))
+    J_out = np.zeros((n, d, 9))
+    H = np.zeros((d, 9))
+    for f in range(n):
+        Rk = R[kf[f]]
+        u_vel = Rk.T @ v[kf[f]]
+        w = M @ (u_vel + term[f])
+        A = M @ skew3(u_vel)  # d(R^T v)/d phi = [R^T v]x
+        B = M @ Rk.T
+        err = w[first:first + d].copy()
+        err[0] -= offset[f]
+        H[:, :] = 0.0
+        H[:, 0:3] = A[first:first + d]
+        H[:, 6:9] = B[first:first + d]
+        e_out[f] = W[f] @ err
+        J_out[f] = W[f] @ H
+    return e_out, J_out
+
+
+@njit(cache=True)
 def _csr_rows(starts, widths, calib_start, nc, Jrows, indptr, indices, data, row0, nnz0):
     """Append the rows of one family to CSR arrays: factor ``f`` has ``Jrows.shape[1]`` rows whose
     nonzeros are columns ``starts[f] .. starts[f] + widths`` and then ``calib_start .. + nc``."""
@@ -246,6 +303,14 @@ class _GnssArrays:
         return _GnssArrays(self.kf[keep], self.epoch[keep], self.meas[keep], self.term[keep], self.W[keep])
 
 
+@dataclass(frozen=True)
+class _LandArrays:
+    kf: np.ndarray
+    term: np.ndarray
+    offset: np.ndarray
+    W: np.ndarray
+
+
 def _stack(rows: list, shape: tuple, dtype=float) -> np.ndarray:
     return np.ascontiguousarray(np.array(rows, dtype=dtype).reshape((len(rows),) + shape))
 
@@ -271,6 +336,11 @@ class BatchedLinearizer:
         self.gnss = {kind: _GnssArrays(np.asarray(r.kf, np.int64), np.asarray(r.epoch, np.int64),
                                        _stack(r.meas, (3,)), _stack(r.term, (3,)), _stack(r.W, (3, 3)))
                      for kind, r in (("gnss_position", batch.gnss_position), ("gnss_velocity", batch.gnss_velocity))}
+        self.land = {kind: _LandArrays(np.asarray(r.kf, np.int64), _stack(r.term, (3,)), np.asarray(r.offset, float),
+                                       _stack(r.W, (LAND_ROWS[kind][1],) * 2))
+                     for kind, r in batch.land.items() if len(r.kf)}
+        self.land_M = np.ascontiguousarray(batch.land_M, float) if batch.land_M is not None else np.eye(3)
+        self.land_threshold = float(batch.land_threshold)
         skip = set(int(p) for p in batch.positions)
         self.rest = gtsam.NonlinearFactorGraph()
         for pos, f in enumerate(factors):
@@ -321,11 +391,18 @@ class BatchedLinearizer:
         return _gnss_rows(g.kf, R, v if kind == "gnss_velocity" else p, g.meas, g.term, g.W,
                           kind == "gnss_velocity")
 
+    def _land(self, values, kind: str):
+        R, _, v, _, _ = self.arrays(values)
+        g = self.land[kind]
+        return _land_rows(g.kf, R, v, self.land_M, g.term, g.offset, g.W, LAND_ROWS[kind][0])
+
     def whitened_residuals(self, values) -> dict[str, np.ndarray]:
         """Whitened residuals (Gaussian part) of the batched families: ``{kind: (n, dim)}``."""
         out = {"imu": self._imu(values, False)[0]}
         for kind in self.gnss:
             out[kind] = self._gnss(values, kind)[0]
+        for kind in self.land:
+            out[kind] = self._land(values, kind)[0]
         return out
 
     def error(self, values: gtsam.Values) -> float:
@@ -335,6 +412,9 @@ class BatchedLinearizer:
             r = self._gnss(values, kind)[0]
             loss, _ = _robust(np.linalg.norm(r, axis=1), self.kernel, self.threshold)
             e += float(np.sum(loss))
+        for kind in self.land:
+            r = self._land(values, kind)[0]
+            e += float(np.sum(_robust(np.linalg.norm(r, axis=1), KERNELS["huber"], self.land_threshold)[0]))
         return e + float(self.rest.error(values))
 
     def system(self, values: gtsam.Values, layout) -> tuple[sp.csr_matrix, np.ndarray]:
@@ -353,6 +433,10 @@ class BatchedLinearizer:
             width = 9 if kind == "gnss_velocity" else 6
             parts.append((e * s[:, None], np.ascontiguousarray(J[:, :, :width] * s[:, None, None]),
                           BLOCK * self.gnss[kind].kf, width, 0))
+        for kind in self.land:
+            e, J = self._land(values, kind)
+            s = np.sqrt(_robust(np.linalg.norm(e, axis=1), KERNELS["huber"], self.land_threshold)[1])
+            parts.append((e * s[:, None], np.ascontiguousarray(J * s[:, None, None]), BLOCK * self.land[kind].kf, 9, 0))
         m = sum(e.size for e, *_ in parts)
         nnz = sum(J.size for _, J, *_ in parts)
         indptr = np.zeros(m + 1, np.int64)

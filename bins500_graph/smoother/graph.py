@@ -430,7 +430,7 @@ def build_graph(rec: Recording, imu: CleanImu, initial: pd.DataFrame, settings: 
                     known = True
                     break
 
-    land_info = add_land_factors(add, rec, imu, initial, settings, t_kf, kf_idx, R_eb, v_e, fine_s)
+    land_info = add_land_factors(add, rec, imu, initial, settings, t_kf, kf_idx, R_eb, v_e, fine_s, batch)
     n_zupt += land_info["n_zero_velocity"]
     n_zrot += land_info["n_zero_rotation"]
 

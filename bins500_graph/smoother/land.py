@@ -35,6 +35,7 @@ from bins500_graph.base.earth import OMEGA_IE
 from bins500_graph.base.tables import Recording
 from bins500_graph.config.smoother import SmootherSettings
 from bins500_graph.prefilter.stage import CleanImu
+from bins500_graph.smoother.batch import FactorBatch
 from bins500_graph.smoother.factors.land_factors import make_land_velocity_factor, mounted
 from bins500_graph.smoother.factors.zero_velocity_factor import make_zero_rotation_factor, make_zero_velocity_factor
 
@@ -68,14 +69,16 @@ def _huber(noise: gtsam.noiseModel.Base, threshold: float) -> gtsam.noiseModel.B
     return gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Huber.Create(float(threshold)), noise)
 
 
-def add_land_factors(add: Callable[[Any, str], None], rec: Recording, imu: CleanImu, initial: pd.DataFrame,
+def add_land_factors(add: Callable[[Any, str], int], rec: Recording, imu: CleanImu, initial: pd.DataFrame,
                      settings: SmootherSettings, t_kf: np.ndarray, kf_idx: np.ndarray, R_eb: np.ndarray,
-                     v_e: np.ndarray, fine_s: float | None) -> dict[str, Any]:
+                     v_e: np.ndarray, fine_s: float | None, batch: FactorBatch | None = None) -> dict[str, Any]:
     """Add the land-vehicle factors (module docstring) through ``add(factor, kind)``; returns their counts and
     the standstills that got factors (``standstill_segments_s``, the smoother's flag-table notes).
 
     ``R_eb`` (N, 3, 3), ``v_e`` (N, 3): the initial attitude and ECEF velocity at the keyframes ``t_kf`` (N,)
-    (IMU boundaries ``kf_idx``); ``fine_s``: the alignment standstill from the start [s] (its own factors).
+    (IMU boundaries ``kf_idx``); ``fine_s``: the alignment standstill from the start [s] (its own factors);
+    ``batch``: where the non-holonomic and odometer factors are also kept as arrays (``add`` returns the graph
+    position of a factor).
     """
     land = settings.land
     counts = {"n_nhc": 0, "n_odometer": 0, "n_zero_velocity": 0, "n_zero_rotation": 0, "n_standstills": 0,
@@ -108,7 +111,8 @@ def add_land_factors(add: Callable[[Any, str], None], rec: Recording, imu: Clean
         return counts
     omega_ib = _rates(imu, np.asarray(kf_idx))
     omega_eb = omega_ib - np.einsum("kji,j->ki", R_eb, np.array([0.0, 0.0, OMEGA_IE]))
-    u = np.einsum("kji,kj->ki", R_eb, v_e) + np.cross(omega_eb, lever_ref)
+    rot_lever = np.cross(omega_eb, lever_ref)  # (N, 3): the land factors' own cross3(omega_eb[k], lever_ref)
+    u = np.einsum("kji,kj->ki", R_eb, v_e) + rot_lever
     w_v = u @ M.T  # reference-point velocity in vehicle axes (N, 3)
     yaw_rate = omega_eb @ M.T[:, 2]
     speed = np.linalg.norm(v_e, axis=1)
@@ -127,8 +131,11 @@ def add_land_factors(add: Callable[[Any, str], None], rec: Recording, imu: Clean
                 lever_unc = fn.unknown_ref_lever_m if lever_sd is None else lever_sd
                 sd = np.hypot(sd, float(np.linalg.norm(omega_ib[k])) * lever_unc)
             noise = _huber(gtsam.noiseModel.Diagonal.Sigmas(sd), threshold)
-            add(make_land_velocity_factor("nhc", KEYS_PER_KEYFRAME * k, KEYS_PER_KEYFRAME * k + 1, M, lever_ref,
-                                          omega_eb[k], noise), "nhc")
+            factor = make_land_velocity_factor("nhc", KEYS_PER_KEYFRAME * k, KEYS_PER_KEYFRAME * k + 1, M, lever_ref,
+                                               omega_eb[k], noise)
+            position = add(factor, "nhc")
+            if batch is not None:
+                batch.add_land("nhc", position, factor, int(k), M, rot_lever[k], 0.0, threshold)
             counts["n_nhc"] += 1
 
     if odo_on:
@@ -148,8 +155,11 @@ def add_land_factors(add: Callable[[Any, str], None], rec: Recording, imu: Clean
                 # below the odometer noise at 10 Hz; the sample's time offset is not modelled
                 s_k = float(np.interp(t_kf[k], t_o, sp))
                 noise = _huber(gtsam.noiseModel.Isotropic.Sigma(1, float(sd_o[near[k]])), threshold)
-                add(make_land_velocity_factor("odometer", KEYS_PER_KEYFRAME * k, KEYS_PER_KEYFRAME * k + 1, M,
-                                              lever_ref, omega_eb[k], noise, speed_mps=s_k / scale), "odometer")
+                factor = make_land_velocity_factor("odometer", KEYS_PER_KEYFRAME * k, KEYS_PER_KEYFRAME * k + 1, M,
+                                                   lever_ref, omega_eb[k], noise, speed_mps=s_k / scale)
+                position = add(factor, "odometer")
+                if batch is not None:
+                    batch.add_land("odometer", position, factor, int(k), M, rot_lever[k], s_k / scale, threshold)
                 counts["n_odometer"] += 1
 
     t_align_end = t_kf[0] + (float(fine_s) if fine_s else 0.0)
