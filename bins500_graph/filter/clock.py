@@ -54,15 +54,14 @@ class ClockSensitivity:
             self.sig = (self.eye + A + 0.5 * A2 + A2 @ A / 6.0) @ self.sig
         self.t_prev = t_s
 
-    def update(self, P_prior, H, R, outcome, u, t_s, z, S_diag) -> None:
-        """Record one update's innovation ``z`` and sensitivity and apply the filter's gain to it; a
-        measurement that is not GNSS (``u`` None: no response to the GNSS time tags) is not recorded, but its
-        gain still acts on the state sensitivity (``sigma+ = sigma- - K H sigma-``)."""
+    def update(self, H, outcome, u, t_s, z, S_diag) -> None:
+        """Record one update's innovation ``z`` and sensitivity and apply the filter's gain
+        (``outcome.gain``) to it; a measurement that is not GNSS (``u`` None: no response to the GNSS time
+        tags) is not recorded, but its gain still acts on the state sensitivity (``sigma+ = sigma- - K H
+        sigma-``)."""
         if u is None:
             if outcome.dx is not None:
-                PHt = P_prior @ H.T
-                K = np.linalg.solve(H @ PHt + R * outcome.inflation, PHt.T).T
-                self.sig = self.sig - K @ (H @ self.sig)
+                self.sig = self.sig - outcome.gain @ (H @ self.sig)
             return
         u = np.asarray(u, float)
         s = H @ self.sig + np.stack([u, u * (t_s - self.t_ref)], axis=1)  # (m, 2)
@@ -70,10 +69,7 @@ class ClockSensitivity:
             return  # rejected: neither used here nor by the filter
         w = 1.0 / (np.maximum(S_diag, 1e-300) * outcome.inflation)
         self.rows.append((float(t_s), np.asarray(z, float).copy(), s, w))
-        PHt = P_prior @ H.T
-        S = H @ PHt + R * outcome.inflation
-        K = np.linalg.solve(S, PHt.T).T
-        self.sig = self.sig - K @ s
+        self.sig = self.sig - outcome.gain @ s
 
 
 def gnss_acceleration(t_s: np.ndarray, vel_n: np.ndarray) -> np.ndarray:

@@ -39,6 +39,7 @@ class UpdateOutcome:
     status: str  # "accepted", "inflated", "rejected"
     inflation: float
     dx: np.ndarray | None
+    gain: np.ndarray | None = None  # the Kalman gain K (n, m) of a used measurement
 
 
 class RobustUpdater:
@@ -118,7 +119,7 @@ class RobustUpdater:
         P_new = 0.5 * (P_new + P_new.T)
         clamp_diagonal(P_new, self.var_min, self.var_max)
         P[:, :] = P_new
-        return UpdateOutcome(nis, m, status, inflation, dx)
+        return UpdateOutcome(nis, m, status, inflation, dx, K)
 
 
 def clamp_diagonal(P: np.ndarray, var_min: np.ndarray, var_max: np.ndarray) -> None:

@@ -55,6 +55,7 @@ Groves, P. D. (2013), sections 14.3.3 (initialisation) and 17.3 (integrity monit
 from __future__ import annotations
 
 import logging
+import math
 
 import numpy as np
 
@@ -88,11 +89,13 @@ EXIT_NUMERICAL = 4
 def nonfinite_part(model: ErrorModel) -> str | None:
     """Which part of ``model`` is not finite (``"navigation state"``, ``"covariance"``, ``"sensor
     compensation"``), or None."""
-    if not np.all(np.isfinite(model.nav_ned())):
+    # a sum is finite only if every term is (a NaN or an infinity anywhere propagates; a finite overflow
+    # to inf needs entries near 1e308, which the covariance bounds never allow): one reduction each
+    if not math.isfinite(float(np.sum(model.nav_ned()))):
         return "navigation state"
-    if not np.all(np.isfinite(model.P)):
+    if not math.isfinite(float(np.sum(model.P))):
         return "covariance"
-    if not np.all(np.isfinite(model.comp.vector())):
+    if not math.isfinite(float(np.sum(model.comp.vector()))):
         return "sensor compensation"
     return None
 

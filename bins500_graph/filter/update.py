@@ -65,11 +65,10 @@ def update(model: ErrorModel, updater: RobustUpdater, monitor: ConsistencyMonito
     S = H @ model.P @ H.T + R  # nominal innovation covariance (before any inflation)
     S_diag = np.diag(S).copy()
     sign, ln_det = np.linalg.slogdet(S)
-    P_prior = model.P.copy() if clock is not None else None
     outcome = updater.update(model.P, z, H, R, obs.kind, robust=robust)
     recorder.innovation(t_s, obs.kind, outcome, z, S_diag, ln_det if sign > 0 else float("nan"))
     if clock is not None:
-        clock.update(P_prior, H, R, outcome, rows.clock_u, t_s, z, S_diag)
+        clock.update(H, outcome, rows.clock_u, t_s, z, S_diag)
     if outcome.dx is None:
         model.constrain()
         return False
