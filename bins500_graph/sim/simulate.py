@@ -66,7 +66,10 @@ import dataclasses
 
 import datetime as _dt
 import logging
+import multiprocessing
+import os
 import time
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -404,6 +407,26 @@ def _cached_version(path: Path) -> str | None:
         return None
 
 
+def _is_current(path: Path) -> bool:
+    return path.exists() and _cached_version(path) == GENERATOR_VERSION
+
+
+def ensure_demo_recordings(drives: tuple[str, ...] = ("calibration", "demo")) -> tuple[Path, ...]:
+    """:func:`ensure_demo_recording` of each of ``drives``; returns their paths in that order.
+
+    The drives to simulate (a fresh clone: both, about 20 s each at 1 kHz on one core) run in parallel, one
+    process per drive up to the machine's cores, where the platform forks; else one after the other.  Each
+    process writes its own file atomically, as :func:`ensure_demo_recording` does.
+    """
+
+    missing = [d for d in drives if d in DEMO_DRIVES and not _is_current(demo_recording_path(d))]
+    workers = min(len(missing), os.cpu_count() or 1)
+    if workers > 1 and "fork" in multiprocessing.get_all_start_methods():
+        with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("fork")) as pool:
+            list(pool.map(ensure_demo_recording, missing))
+    return tuple(ensure_demo_recording(d) for d in drives)
+
+
 def ensure_demo_recording(drive: str = "demo") -> Path:
     """Simulate a demo drive and write it unless a current copy exists; return its path.
 
@@ -415,7 +438,7 @@ def ensure_demo_recording(drive: str = "demo") -> Path:
     if drive not in DEMO_DRIVES:
         raise Bins500Error(f"unknown demo drive {drive!r} (available: {', '.join(DEMO_DRIVES)})")
     path = demo_recording_path(drive)
-    if path.exists() and _cached_version(path) == GENERATOR_VERSION:
+    if _is_current(path):
         return path
     log.info("simulating the %s drive of the demo unit into %s", drive, path)
     spec = {k: v for k, v in DEMO_DRIVES[drive].items() if k != "file"}

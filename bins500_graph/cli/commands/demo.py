@@ -48,7 +48,7 @@ from bins500_graph.base.files import atomic_write_text
 from bins500_graph.calibration.file import calibration_from_dict, save_calibration
 from bins500_graph.cli.commands import calibrate as calibrate_command, evaluate as evaluate_command, info as info_command
 from bins500_graph.io.mcap import read_info, read_recording
-from bins500_graph.sim.simulate import ensure_demo_recording
+from bins500_graph.sim.simulate import ensure_demo_recordings
 
 GAIN_KEYS = ("pos_rms_h_m", "vel_rms_h_mps", "heading_rms_deg")
 #: the configuration both evaluations of the demo drive run with (written to RUN/navigation_config.yaml)
@@ -163,7 +163,7 @@ def run(out: Path, *, drives: tuple[Path, Path] | None = None, smoother: bool = 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     if drives is None:
-        drives = (ensure_demo_recording("calibration"), ensure_demo_recording("demo"))
+        drives = ensure_demo_recordings(("calibration", "demo"))  # simulated in parallel when absent
     cal_path, nav_path = (Path(p) for p in drives)
     print(f"demo recordings: calibration drive {cal_path}, navigated drive {nav_path} (the same unit)")
     info_command.run(recording=cal_path, json_out=False)
