@@ -166,3 +166,31 @@ def test_smoother_on_a_singular_system_is_finite_and_flagged(drive_factory):
 
     err = navigation_errors(res.trajectory, rec.truth)
     assert err["pos_h"].max() < 5.0  # 200 s of free inertial at the simulator's noise; measured < 1 m
+
+
+def test_smoother_keeps_its_solution_when_no_prior_mends_the_covariance(drive_factory, monkeypatch):
+    """The same singular system with the regularising prior capped far below what it needs (a real drive,
+    the rtklib one after its velocity-lag repair, needed 1 on a keyframe and 100 on the calibration block of
+    the scaled system): the smoothed solution is kept with NaN sigmas and a ``covariance_failed`` flag
+    instead of the run failing."""
+    pytest.importorskip("gtsam")
+    from bins500_graph.calibration.file import calibration_from_dict
+    from bins500_graph.evaluation.metrics import navigation_errors
+    from bins500_graph.prefilter.stage import clean_imu
+    from bins500_graph.smoother import covariance, smooth
+
+    monkeypatch.setattr(covariance, "REG_MAX", 1e-30)
+    rec = drive_factory("straight", duration_s=200.0, align_s=60.0, imu_rate_hz=100.0, gnss_rate_hz=1.0, seed=2)
+    fac = calibration_from_dict(rec.meta.factory_calibration)
+    cfg = {"calibration_states": "none", "gnss": {"use_position": False, "use_velocity": False},
+           "alignment": {"zero_velocity": False, "zero_rotation": False, "known_position": False},
+           "prior": {"initial_pos_sd_m": 1e12, "initial_vel_sd_mps": 1e12, "initial_att_sd_deg": 1e6}}
+    res = smooth(rec, clean_imu(rec, fac, None), rec.truth, cfg, fac)
+    assert res.info["solver"]["ok"] and "not positive definite" in res.info["solver"]["covariance_error"]
+    nav = res.trajectory[["lat", "lon", "h", "vel_n", "vel_e", "vel_d", "roll", "pitch", "heading"]]
+    assert np.all(np.isfinite(nav.to_numpy()))
+    assert np.all(np.isnan(res.trajectory["sd_pos_n"].to_numpy()))
+    assert res.bias_calibration_covariance is None
+    flags = res.flags[(res.flags["source"] == "smoother") & (res.flags["kind"] == "covariance_failed")]
+    assert len(flags) == 1 and set(flags["severity"]) == {"degraded"}
+    assert navigation_errors(res.trajectory, rec.truth)["pos_h"].max() < 5.0  # the solution itself unchanged

@@ -33,6 +33,7 @@ import pandas as pd
 
 from bins500_graph.calibration.model import Calibration
 from bins500_graph.config.smoother import SmootherSettings
+from bins500_graph.base.errors import Bins500Error
 from bins500_graph.base.flags import flag_counts, merge_flags
 from bins500_graph.base.tables import EULER_SD_COLUMNS, TRAJECTORY_SD_COLUMNS, Recording
 from bins500_graph.prefilter.stage import CleanImu
@@ -95,12 +96,16 @@ def _robust_weight(r: np.ndarray, kernel: str, threshold: float) -> np.ndarray:
     return np.ones_like(r)
 
 
-def _solver_flags(sol, regularised: Mapping[int, float], t_kf: np.ndarray, interval_s: float) -> pd.DataFrame:
+def _solver_flags(sol, regularised: Mapping[int, float], t_kf: np.ndarray, interval_s: float,
+                  covariance_error: str | None = None) -> pd.DataFrame:
     """Flags of a system that needed help: ``smoother/covariance_regularised`` (degraded) at each keyframe
     whose marginals took a weak regularising prior (:mod:`bins500_graph.smoother.covariance`; the
-    calibration block: untimed), ``smoother/solver_damping`` (note, untimed) when LM had to raise its
-    damping because a solve was not positive definite."""
+    calibration block: untimed), ``smoother/covariance_failed`` (degraded, untimed) when not even that made
+    it positive definite (``covariance_error``: the sigmas are NaN), ``smoother/solver_damping`` (note,
+    untimed) when LM had to raise its damping because a solve was not positive definite."""
     rows = []
+    if covariance_error is not None:
+        rows.append((np.nan, np.nan, "covariance_failed", f"no covariance: {covariance_error}; sigmas NaN"))
     for k, delta in sorted(regularised.items()):
         if k >= 0:
             t = float(t_kf[k])
@@ -243,10 +248,18 @@ def smooth_with_resolver(rec: Recording, imu: CleanImu, initial: pd.DataFrame, c
     cov_c = np.full((cs.size, cs.size), np.nan)
     regularised: dict[int, float] = {}
     joint = joint_first = None
+    covariance_error = None
+    marg = None
     if settings.covariance:
         layout = KeyLayout.from_values(values)
         A, _ = linearizer.system(values, layout)
-        marg = ChainArrowSystem(None, N, cs.size, jacobian=A).marginals(regularise=True)
+        try:
+            marg = ChainArrowSystem(None, N, cs.size, jacobian=A).marginals(regularise=True)
+        except Bins500Error as exc:  # an information matrix indefinite beyond what a weak prior mends
+            covariance_error = str(exc)
+            log.warning("smoother: no covariance (%s); the smoothed solution is kept, its sigmas are NaN and "
+                        "nothing is calibrated from it", exc)
+    if marg is not None:
         regularised = marg.regularised
         if regularised:
             log.warning("smoother: the information matrix is not positive definite at %d block(s) (%s); weak "
@@ -291,7 +304,7 @@ def smooth_with_resolver(rec: Recording, imu: CleanImu, initial: pd.DataFrame, c
     flags = smoother_flags(resid, {k: np.asarray(v, float) for k, v in sg.gnss_times.items()}, sg.t_kf, imu, rec,
                            kernel=settings.gnss.robust_kernel, threshold=float(settings.gnss.robust_threshold),
                            standstills=sg.info.get("land", {}).get("standstill_segments_s"))
-    solver_flags = _solver_flags(sol, regularised, sg.t_kf, float(settings.keyframe_interval_s))
+    solver_flags = _solver_flags(sol, regularised, sg.t_kf, float(settings.keyframe_interval_s), covariance_error)
     if extra_flags is not None and len(extra_flags):
         solver_flags = pd.concat([solver_flags, extra_flags], ignore_index=True)
     if len(solver_flags):
@@ -300,7 +313,8 @@ def smooth_with_resolver(rec: Recording, imu: CleanImu, initial: pd.DataFrame, c
     info = dict(sg.info)
     info.update({"timing": timing, "solver": {**verdict, "damping_raised": sol.damping_raised,
                                               "regularised": {("calibration" if k < 0 else str(k)): v
-                                                              for k, v in regularised.items()}},
+                                                              for k, v in regularised.items()},
+                                              "covariance_error": covariance_error},
                  "chi2": chi2, "frame": "ecef", "gnss_times": {k: v.tolist() for k, v in sg.gnss_times.items()},
                  "flags": flag_counts(flags)})
     log.info("smoother: %d keyframes, error %.6g -> %.6g in %d iterations, %.2f s", N, sol.initial_error,
