@@ -64,7 +64,10 @@ class ClockSensitivity:
                 self.sig = self.sig - outcome.gain @ (H @ self.sig)
             return
         u = np.asarray(u, float)
-        s = H @ self.sig + np.stack([u, u * (t_s - self.t_ref)], axis=1)  # (m, 2)
+        s_u = np.empty((len(u), 2))
+        s_u[:, 0] = u
+        s_u[:, 1] = u * (t_s - self.t_ref)
+        s = H @ self.sig + s_u  # (m, 2)
         if outcome.dx is None:
             return  # rejected: neither used here nor by the filter
         w = 1.0 / (np.maximum(S_diag, 1e-300) * outcome.inflation)

@@ -40,6 +40,8 @@ class UpdateOutcome:
     inflation: float
     dx: np.ndarray | None
     gain: np.ndarray | None = None  # the Kalman gain K (n, m) of a used measurement
+    S_diag: np.ndarray | None = None  # diagonal (m,) of the nominal S = H P H^T + R (before any inflation)
+    ln_det: float = float("nan")  # ln det of the nominal S (NaN unless det S > 0)
 
 
 class RobustUpdater:
@@ -81,21 +83,53 @@ class RobustUpdater:
 
     def update(self, P: np.ndarray, z: np.ndarray, H: np.ndarray, R: np.ndarray, kind: str,
                robust: bool = True) -> UpdateOutcome:
-        """Update ``P`` in place; returns the outcome with the state correction ``dx`` (n,) or None.
+        """Update ``P`` in place; returns the outcome with the state correction ``dx`` (n,) or None, and the
+        nominal innovation covariance's diagonal and log-determinant.
 
         A measurement with a non-finite innovation, Jacobian or noise (or a non-finite innovation
-        covariance) is rejected with NIS NaN: a NaN never enters ``P`` through an update."""
+        covariance) is rejected with NIS NaN: a NaN never enters ``P`` through an update.  The numeric core
+        is compiled (:func:`bins500_graph.filter.ekf_kernels.gated_joseph`); what it does not handle (inputs
+        not finite, ``S`` not positive definite) goes through :meth:`update_reference`, whose results it
+        repeats."""
+        from bins500_graph.filter.ekf_kernels import CODE_FALLBACK, CODE_INFLATED, CODE_REJECTED, gated_joseph
+
         m = z.shape[0]
+        if robust:
+            g_inf, g_rej = self._gates[m] if m in self._gates else self.gates(m)
+            may_reject = self._rejections.get(kind, 0) < self.max_rej
+        else:
+            g_inf, g_rej, may_reject = np.inf, np.inf, False
+        code, nis, inflation, dx, Kt, S_diag, ln_det = gated_joseph(
+            P, np.ascontiguousarray(z, dtype=float), np.ascontiguousarray(H, dtype=float),
+            np.ascontiguousarray(R, dtype=float), g_inf, g_rej, may_reject, self.var_min, self.var_max)
+        if code == CODE_FALLBACK:
+            return self.update_reference(P, z, H, R, kind, robust)
+        if code == CODE_REJECTED:
+            self._rejections[kind] = self._rejections.get(kind, 0) + 1
+            return UpdateOutcome(nis, m, "rejected", 1.0, None, None, S_diag, ln_det)
+        self._rejections[kind] = 0
+        return UpdateOutcome(nis, m, "inflated" if code == CODE_INFLATED else "accepted", inflation, dx, Kt.T,
+                             S_diag, ln_det)
+
+    def update_reference(self, P: np.ndarray, z: np.ndarray, H: np.ndarray, R: np.ndarray, kind: str,
+                         robust: bool = True) -> UpdateOutcome:
+        """:meth:`update` in numpy: the reference the compiled core repeats, and the path of the inputs it
+        does not handle."""
+        m = z.shape[0]
+        S0 = H @ P @ H.T + R  # nominal innovation covariance (before any inflation)
+        S_diag = np.diag(S0).copy()
+        sign, ln_det = np.linalg.slogdet(S0)
+        ln_det = float(ln_det) if sign > 0 else float("nan")
         if not (np.all(np.isfinite(z)) and np.all(np.isfinite(H)) and np.all(np.isfinite(R))):
-            return UpdateOutcome(float("nan"), m, "rejected", 1.0, None)
+            return UpdateOutcome(float("nan"), m, "rejected", 1.0, None, None, S_diag, ln_det)
         PHt = P @ H.T
         S = H @ PHt + R
         if not np.all(np.isfinite(S)):
-            return UpdateOutcome(float("nan"), m, "rejected", 1.0, None)
+            return UpdateOutcome(float("nan"), m, "rejected", 1.0, None, None, S_diag, ln_det)
         try:
             S_chol = np.linalg.cholesky(S)
         except np.linalg.LinAlgError:
-            return UpdateOutcome(float("nan"), m, "rejected", 1.0, None)
+            return UpdateOutcome(float("nan"), m, "rejected", 1.0, None, None, S_diag, ln_det)
         w = np.linalg.solve(S_chol, z)
         nis = float(w @ w)
         inflation = 1.0
@@ -104,7 +138,7 @@ class RobustUpdater:
             g_inf, g_rej = self.gates(m)
             if nis > g_rej and self._rejections.get(kind, 0) < self.max_rej:
                 self._rejections[kind] = self._rejections.get(kind, 0) + 1
-                return UpdateOutcome(nis, m, "rejected", 1.0, None)
+                return UpdateOutcome(nis, m, "rejected", 1.0, None, None, S_diag, ln_det)
             if nis > g_inf:
                 inflation = nis / g_inf
                 status = "inflated"
@@ -119,7 +153,7 @@ class RobustUpdater:
         P_new = 0.5 * (P_new + P_new.T)
         clamp_diagonal(P_new, self.var_min, self.var_max)
         P[:, :] = P_new
-        return UpdateOutcome(nis, m, status, inflation, dx, K)
+        return UpdateOutcome(nis, m, status, inflation, dx, K, S_diag, ln_det)
 
 
 def clamp_diagonal(P: np.ndarray, var_min: np.ndarray, var_max: np.ndarray) -> None:

@@ -155,6 +155,10 @@ COMP_NAMES = tuple([f"gyro_bias_{a}" for a in "xyz"] + [f"accel_bias_{a}" for a 
                    + [f"ref_lever_{a}" for a in "xyz"])
 
 
+_MIS_ROW = np.array([i for i, _ in MISALIGN_PAIRS], np.int64)  # MISALIGN_PAIRS as index arrays (vector)
+_MIS_COL = np.array([j for _, j in MISALIGN_PAIRS], np.int64)
+
+
 @dataclass
 class Compensation:
     """The sensor errors compensated so far (SI): biases ``b_g`` [rad/s], ``b_a`` [m/s^2] (3,) and the
@@ -191,13 +195,22 @@ class Compensation:
     def vector(self) -> np.ndarray:
         """bg(3), ba(3), sg(3), sa(3), mg(6), ma(6), mount(2), odometer scale(1), reference lever(3) in SI
         (:data:`COMP_NAMES`)."""
-        mg = [self.E_g[i, j] for i, j in MISALIGN_PAIRS]
-        ma = [self.E_a[i, j] for i, j in MISALIGN_PAIRS]
-        return np.concatenate([self.b_g, self.b_a, np.diag(self.E_g), np.diag(self.E_a), mg, ma, self.mount,
-                               [self.odo_scale], self.ref_lever])
+        E_g, E_a = self.E_g, self.E_a
+        return np.concatenate((self.b_g, self.b_a, E_g.diagonal(), E_a.diagonal(), E_g[_MIS_ROW, _MIS_COL],
+                               E_a[_MIS_ROW, _MIS_COL], self.mount, (self.odo_scale,), self.ref_lever))
 
-    def inject(self, dx: np.ndarray, lay: StateLayout) -> None:
-        """Add the residual sensor errors of a correction ``dx`` (n,) in layout ``lay``."""
+    def inject(self, dx: np.ndarray, lay: StateLayout, index: np.ndarray | None = None) -> None:
+        """Add the residual sensor errors of a correction ``dx`` (n,) in layout ``lay`` (``index``: its
+        :func:`layout_index`, when the caller holds it); compiled (:func:`inject_compensation`; new arrays, as
+        :meth:`inject_reference`)."""
+        index = layout_index(lay) if index is None else index
+        (self.b_g, self.b_a, self.E_g, self.E_a, self.mount, self.ref_lever,
+         self.odo_scale) = inject_compensation(dx, self.b_g, self.b_a, self.E_g, self.E_a, self.mount,
+                                               self.ref_lever, float(self.odo_scale), index, lay.mg_pairs,
+                                               lay.ma_pairs, lay.start("lever"))
+
+    def inject_reference(self, dx: np.ndarray, lay: StateLayout) -> None:
+        """:meth:`inject` in numpy (the reference of the kernel)."""
         self.b_g = self.b_g + dx[lay["bg"]]
         self.b_a = self.b_a + dx[lay["ba"]]
         if lay.has("sg"):
@@ -213,6 +226,44 @@ class Compensation:
             self.odo_scale = float(self.odo_scale + dx[lay["odo"]][0])
         if lay.has("lever"):
             self.ref_lever = self.ref_lever + dx[lay["lever"]]
+
+
+@njit(cache=True)
+def inject_compensation(dx, b_g, b_a, E_g, E_a, mount, ref_lever, odo_scale, index, mg_pairs, ma_pairs, i_lever):
+    """:meth:`Compensation.inject` compiled: the compensation plus the sensor blocks of ``dx``, as new arrays
+    ``(b_g, b_a, E_g, E_a, mount, ref_lever, odo_scale)`` (``index``: :func:`layout_index`; ``i_lever`` the
+    lever block's first index or -1).  Element by element the reference's additions (the whole scale matrix
+    plus a diagonal one, then the misalignments), so the same bits."""
+    ig, ia = index[IX_BG], index[IX_BA]
+    b_g_new, b_a_new = np.empty(3), np.empty(3)
+    for k in range(3):
+        b_g_new[k] = b_g[k] + dx[ig + k]
+        b_a_new[k] = b_a[k] + dx[ia + k]
+    E_g_new, E_a_new = E_g.copy(), E_a.copy()
+    isg, isa = index[IX_SG], index[IX_SA]
+    if isg >= 0:
+        for r in range(3):
+            for c in range(3):
+                E_g_new[r, c] = E_g[r, c] + (dx[isg + r] if r == c else 0.0)
+                E_a_new[r, c] = E_a[r, c] + (dx[isa + r] if r == c else 0.0)
+    if index[IX_MG] >= 0:
+        for k in range(mg_pairs.shape[0]):
+            E_g_new[mg_pairs[k, 0], mg_pairs[k, 1]] += dx[index[IX_MG] + k]
+    if index[IX_MA] >= 0:
+        for k in range(ma_pairs.shape[0]):
+            E_a_new[ma_pairs[k, 0], ma_pairs[k, 1]] += dx[index[IX_MA] + k]
+    mount_new = mount.copy()
+    if index[IX_MOUNT] >= 0:
+        for k in range(2):
+            mount_new[k] = mount[k] + dx[index[IX_MOUNT] + k]
+    odo = odo_scale
+    if index[IX_ODO] >= 0:
+        odo = odo_scale + dx[index[IX_ODO]]
+    lever_new = ref_lever.copy()
+    if i_lever >= 0:
+        for k in range(3):
+            lever_new[k] = ref_lever[k] + dx[i_lever + k]
+    return b_g_new, b_a_new, E_g_new, E_a_new, mount_new, lever_new, odo
 
 
 def sensor_prior_sd(lay: StateLayout, prior: PriorSettings, cal: Calibration, mount_sd_rad: float = 0.0,

@@ -16,6 +16,7 @@ Navigation, sections 5.2 and 5.4.
 from __future__ import annotations
 
 import logging
+import math
 
 import numpy as np
 
@@ -44,14 +45,16 @@ class Recorder:
                            "severity": severity, "count": int(count), "detail": detail})
 
     def innovation(self, t_s, kind, outcome, z, S_diag, ln_det_s=float("nan")):
-        nu = z / np.sqrt(np.maximum(S_diag, 1e-300))
         row = {"t_s": t_s, "kind": kind, "nis": outcome.nis, "dof": outcome.dof, "status": outcome.status,
                "inflation": outcome.inflation}
-        for i in range(3):
-            row[f"nu_{i}"] = float(nu[i]) if i < len(nu) else np.nan
+        m = len(z)
+        zs = [float(z[i]) for i in range(m)]
+        ss = [float(S_diag[i]) for i in range(m)]
+        for i in range(3):  # the normalised innovation z_i / sqrt(S_ii)
+            row[f"nu_{i}"] = zs[i] / math.sqrt(max(ss[i], 1e-300)) if i < m else np.nan
         for i in range(3):  # raw innovation [m or m/s] and its sigma sqrt(S_ii) (the clock diagnostic)
-            row[f"z_{i}"] = float(z[i]) if i < len(z) else np.nan
-            row[f"sd_z_{i}"] = float(np.sqrt(max(S_diag[i], 0.0))) if i < len(z) else np.nan
+            row[f"z_{i}"] = zs[i] if i < m else np.nan
+            row[f"sd_z_{i}"] = math.sqrt(max(ss[i], 0.0)) if i < m else np.nan
         row["ln_det_s"] = float(ln_det_s)  # ln det of the nominal S (the Gaussian likelihood of the innovation)
         self.innov.append(row)
 
@@ -62,11 +65,9 @@ def update(model: ErrorModel, updater: RobustUpdater, monitor: ConsistencyMonito
     ``t_s`` [s]; returns whether it was used (accepted or inflated)."""
     rows = model.measure(obs)
     z, H, R = rows.z, rows.H, rows.R
-    S = H @ model.P @ H.T + R  # nominal innovation covariance (before any inflation)
-    S_diag = np.diag(S).copy()
-    sign, ln_det = np.linalg.slogdet(S)
     outcome = updater.update(model.P, z, H, R, obs.kind, robust=robust)
-    recorder.innovation(t_s, obs.kind, outcome, z, S_diag, ln_det if sign > 0 else float("nan"))
+    S_diag = outcome.S_diag  # of the nominal innovation covariance (before any inflation)
+    recorder.innovation(t_s, obs.kind, outcome, z, S_diag, outcome.ln_det)
     if clock is not None:
         clock.update(H, outcome, rows.clock_u, t_s, z, S_diag)
     if outcome.dx is None:

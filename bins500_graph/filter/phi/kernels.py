@@ -14,7 +14,7 @@ import numpy as np
 from numba import njit
 
 from bins500_graph.filter.kernels import ACC_DTH, compensate_chunk, output_due, propagate_covariance, shift_history
-from bins500_graph.filter.phi.error_model import fill_F
+from bins500_graph.filter.phi.error_model import fill_F, radii_nb
 from bins500_graph.strapdown.kernels import quat_to_R_nb
 from bins500_graph.strapdown.ned import NAV_Q, propagate
 
@@ -66,3 +66,41 @@ def propagate_segment(nav, hist_dth, hist_dv, dtheta, dv, dt, i0, i1, A_g, b_g, 
             n_out += 1
         k = k_end
     return n_out
+
+
+Q0 = NAV_Q.start  # the quaternion's first index in the navigation state
+
+
+@njit(cache=True)
+def inject_nav(nav, dx, i_pos, i_vel, i_att):
+    """The navigation part of :meth:`PhiModel.inject <bins500_graph.filter.phi.model.PhiModel.inject>` in place:
+    ``nav -= dx`` (position NED metres to lat, lon, h; velocity), ``q = Exp(phi) q`` renormalised, scalar part
+    non-negative.  The numpy reference's operations in its order (``base.transform.rotvec_to_quat``,
+    ``quat_multiply``; the quaternion norm by the BLAS dot like ``numpy.linalg.norm``), so the same bits."""
+    lat, h = nav[0], nav[2]
+    r_m, r_n = radii_nb(lat)
+    nav[0] = lat - dx[i_pos] / (r_m + h)
+    nav[1] = nav[1] - dx[i_pos + 1] / ((r_n + h) * np.cos(lat))
+    nav[2] = h + dx[i_pos + 2]
+    for k in range(3):
+        nav[3 + k] = nav[3 + k] - dx[i_vel + k]
+    px, py, pz = dx[i_att], dx[i_att + 1], dx[i_att + 2]
+    angle = np.sqrt((px * px + py * py) + pz * pz)  # numpy's norm along an axis: add.reduce of the squares
+    half = 0.5 * angle
+    if angle < 1e-6:
+        k = 0.5 - angle * angle / 48.0
+    else:
+        k = np.sin(half) / angle
+    pw, px, py, pz = np.cos(half), px * k, py * k, pz * k
+    qw, qx, qy, qz = nav[Q0], nav[Q0 + 1], nav[Q0 + 2], nav[Q0 + 3]
+    q = np.empty(4)
+    q[0] = pw * qw - px * qx - py * qy - pz * qz
+    q[1] = pw * qx + px * qw + py * qz - pz * qy
+    q[2] = pw * qy - px * qz + py * qw + pz * qx
+    q[3] = pw * qz + px * qy - py * qx + pz * qw
+    norm = np.sqrt(np.dot(q, q))
+    sign = 1.0
+    if not q[0] / norm >= 0:
+        sign = -1.0
+    for i in range(4):
+        nav[Q0 + i] = sign * (q[i] / norm)

@@ -21,7 +21,7 @@ from bins500_graph.base.transform import quat_multiply, quat_to_R, rotvec_to_qua
 from bins500_graph.config.filter import FilterSettings, RobustSettings
 from bins500_graph.filter.model_base import ModelBase
 from bins500_graph.filter.phi.error_model import fill_Qc
-from bins500_graph.filter.phi.kernels import propagate_segment
+from bins500_graph.filter.phi.kernels import inject_nav, propagate_segment
 from bins500_graph.filter.phi.measurements import MEASUREMENTS
 from bins500_graph.filter.state import NAV_ERROR_SIZE, StateLayout, layout
 from bins500_graph.strapdown.ned import NAV_H, NAV_LAT, NAV_LON, NAV_Q, NAV_SIZE, NAV_VEL
@@ -56,7 +56,14 @@ class PhiModel(ModelBase):
             self.out_every, self.out_idx, self.out_nav, self.out_sd, self.n_out)
 
     def inject(self, dx: np.ndarray) -> None:
-        """Closed-loop correction: nav -= nav errors, compensation += residual sensor errors."""
+        """Closed-loop correction: nav -= nav errors, compensation += residual sensor errors (compiled:
+        :func:`.kernels.inject_nav`; :meth:`inject_reference` in numpy)."""
+        lay = self.layout
+        inject_nav(self.nav, dx, lay.start("pos"), lay.start("vel"), lay.start("att"))
+        self.comp.inject(dx, lay, self.index)
+
+    def inject_reference(self, dx: np.ndarray) -> None:
+        """:meth:`inject` in numpy (the reference the kernel repeats)."""
         lay, nav = self.layout, self.nav
         lat, h = nav[NAV_LAT], nav[NAV_H]
         r_m, r_n = earth.radii(lat)
@@ -69,7 +76,7 @@ class PhiModel(ModelBase):
         q = quat_multiply(rotvec_to_quat(phi), nav[NAV_Q])
         q = q / np.linalg.norm(q)
         nav[NAV_Q] = q if q[0] >= 0 else -q
-        self.comp.inject(dx, lay)
+        self.comp.inject_reference(dx, lay)
 
     # ---- geometry
     @property

@@ -70,7 +70,7 @@ class Wander17Model(ModelBase):
             q = nav[sl] - dx[lay[block]]
             nav[sl] = q / np.linalg.norm(q)
         nav[W.WH] = nav[W.WH] - dx[H17]
-        self.comp.inject(dx, lay)
+        self.comp.inject(dx, lay, self.index)
         project_tangent(self.P, nav)
 
     def constrain(self) -> None:

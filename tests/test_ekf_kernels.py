@@ -1,0 +1,145 @@
+"""The compiled numeric cores of the forward filter's update path against the numpy code they replace
+(a second implementation): the gated Joseph update (``filter.ekf_kernels``)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from bins500_graph.filter.ekf import RobustUpdater
+
+
+def _case(rng, n=33, m=3, scale_z=1.0):
+    A = rng.normal(size=(n, n)) * np.logspace(-6, 2, n)
+    P = A @ A.T
+    H = np.zeros((m, n))
+    H[:, :3] = np.eye(3)[:m]
+    H[:, 6:9] = rng.normal(size=(m, 3))
+    H[:, 9:12] = rng.normal(size=(m, 3)) * 1e-3
+    R = np.diag(rng.uniform(0.1, 2.0, m))
+    S = H @ P @ H.T + R
+    z = np.linalg.cholesky(S) @ rng.normal(size=m) * scale_z
+    return P, z, H, R
+
+
+def _updaters(n):
+    var_min = np.full(n, 1e-14)
+    var_max = np.full(n, np.inf)
+    var_max[:3] = 50.0 ** 2  # the position bound: some cases clamp
+    return (RobustUpdater(0.99, 0.99999, var_min, var_max, 2), RobustUpdater(0.99, 0.99999, var_min, var_max, 2))
+
+
+def _same(a, b):
+    assert (a.status, a.dof) == (b.status, b.dof)
+    for x, y in ((a.nis, b.nis), (a.inflation, b.inflation), (a.ln_det, b.ln_det)):
+        assert x == y or (np.isnan(x) and np.isnan(y))
+    np.testing.assert_array_equal(a.S_diag, b.S_diag)
+    if b.dx is None:
+        assert a.dx is None and a.gain is None
+    else:
+        np.testing.assert_array_equal(a.dx, b.dx)
+        np.testing.assert_array_equal(a.gain, b.gain)
+        assert a.gain.shape == b.gain.shape and a.gain.flags.f_contiguous == b.gain.flags.f_contiguous
+
+
+@pytest.mark.parametrize("robust", [True, False])
+def test_gated_joseph_repeats_the_numpy_reference(robust):
+    """Accepted, inflated, rejected and (after max_rej rejections) forced updates, 2 and 3 rows, some with the
+    diagonal clamp active: the same outcome and covariance as the numpy reference, to the bit."""
+    rng = np.random.default_rng(18)
+    statuses = set()
+    fast, ref = _updaters(33)
+    for trial in range(120):
+        m = 2 + trial % 2
+        scale_z = (1.0, 3.0, 30.0)[trial % 3]
+        P, z, H, R = _case(rng, m=m, scale_z=scale_z)
+        P_fast, P_ref = P.copy(), P.copy()
+        a = fast.update(P_fast, z, H, R, f"k{m}", robust)
+        b = ref.update_reference(P_ref, z, H, R, f"k{m}", robust)
+        _same(a, b)
+        np.testing.assert_array_equal(P_fast, P_ref)
+        statuses.add(a.status)
+    assert statuses == ({"accepted", "inflated", "rejected"} if robust else {"accepted"})
+
+
+def test_gated_joseph_clamps_like_the_reference():
+    """A prior far beyond the bounds: the rescaled rows and columns and the floor on a zero variance."""
+    rng = np.random.default_rng(3)
+    P, z, H, R = _case(rng)
+    P[:3, :] *= 1e3
+    P[:, :3] *= 1e3
+    P[20, :] = P[:, 20] = 0.0
+    fast, ref = _updaters(33)
+    P_fast, P_ref = P.copy(), P.copy()
+    _same(fast.update(P_fast, z, H, R, "x"), ref.update_reference(P_ref, z, H, R, "x"))
+    np.testing.assert_array_equal(P_fast, P_ref)
+    assert P_fast[20, 20] == 1e-14 and np.max(np.diag(P_fast)[:3]) <= 50.0 ** 2 * (1 + 1e-12)
+
+
+@pytest.mark.parametrize("bad", ["nan_z", "nan_H", "inf_R", "not_pd"])
+def test_what_the_kernel_does_not_handle_goes_through_the_reference(bad):
+    rng = np.random.default_rng(5)
+    P, z, H, R = _case(rng)
+    if bad == "nan_z":
+        z[1] = np.nan
+    elif bad == "nan_H":
+        H[0, 7] = np.nan
+    elif bad == "inf_R":
+        R[2, 2] = np.inf
+    else:
+        R = -np.eye(3) * 1e9  # S not positive definite
+    fast, ref = _updaters(33)
+    P_fast, P_ref = P.copy(), P.copy()
+    a = fast.update(P_fast, z, H, R, "x")
+    _same(a, ref.update_reference(P_ref, z, H, R, "x"))
+    assert a.status == "rejected" and np.isnan(a.nis)
+    np.testing.assert_array_equal(P_fast, P)
+
+
+def test_cholesky_kernel_is_numpys():
+    """The compiled lower Cholesky factor is numpy's (LAPACK potrf) to the bit, over scales and sizes 1-3."""
+    from bins500_graph.filter.ekf_kernels import cholesky_lower
+
+    rng = np.random.default_rng(7)
+    for trial in range(3000):
+        m = 1 + trial % 3
+        B = rng.normal(size=(m, m)) * 10 ** rng.uniform(-3, 3, (m, 1))
+        A = B @ B.T + np.diag(rng.uniform(0.01, 1.0, m))
+        ok, L = cholesky_lower(A)
+        assert ok
+        np.testing.assert_array_equal(L, np.linalg.cholesky(A))
+    assert not cholesky_lower(-np.eye(3))[0]
+
+
+@pytest.mark.parametrize("state_set,aiding", [("full33", ("mount", "odo", "lever")), ("nav15", ()),
+                                              ("scale_zmisalign29", ("mount",))])
+def test_phi_injection_repeats_the_numpy_reference(state_set, aiding):
+    """The compiled closed-loop correction (navigation state and sensor compensation) against the numpy
+    one, to the bit; small and large attitude corrections, both quaternion signs."""
+    from bins500_graph.filter.phi.model import PhiModel
+    from bins500_graph.filter.sensors import Compensation, layout_index
+    from bins500_graph.filter.state import layout
+
+    rng = np.random.default_rng(11)
+    lay = layout(state_set, aiding)
+    models = []
+    for _ in range(2):
+        m = PhiModel.__new__(PhiModel)
+        m.layout, m.index, m.comp = lay, layout_index(lay), Compensation()
+        m.nav = np.zeros(10)
+        models.append(m)
+    fast, ref = models
+    nav0 = np.array([0.9, -2.1, 120.0, 10.0, -3.0, 0.2, 0.6, -0.5, 0.4, 0.48])
+    nav0[6:10] /= np.linalg.norm(nav0[6:10])
+    fast.nav[:], ref.nav[:] = nav0, nav0
+    for trial in range(200):
+        dx = rng.normal(size=lay.size) * 10 ** rng.uniform(-9, -1, lay.size)
+        if trial % 5 == 0:
+            dx[lay["att"]] *= 1e-6  # the series branch of rotvec_to_quat
+        if trial % 7 == 0:
+            dx[lay["att"]] = rng.normal(size=3) * 2.0  # a large rotation: the sign flip
+        fast.inject(dx)
+        ref.inject_reference(dx)
+        np.testing.assert_array_equal(fast.nav, ref.nav)
+        np.testing.assert_array_equal(fast.comp.vector(), ref.comp.vector())
+    assert fast.comp.odo_scale == ref.comp.odo_scale
