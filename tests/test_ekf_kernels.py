@@ -1,5 +1,6 @@
 """The compiled numeric cores of the forward filter's update path against the numpy code they replace
-(a second implementation): the gated Joseph update (``filter.ekf_kernels``)."""
+(a second implementation): the gated Joseph update (``filter.ekf_kernels``), the phi model's injection and
+rotation matrix (``filter.phi.kernels``), the compensation injection (``filter.sensors``)."""
 
 from __future__ import annotations
 
@@ -143,3 +144,17 @@ def test_phi_injection_repeats_the_numpy_reference(state_set, aiding):
         np.testing.assert_array_equal(fast.nav, ref.nav)
         np.testing.assert_array_equal(fast.comp.vector(), ref.comp.vector())
     assert fast.comp.odo_scale == ref.comp.odo_scale
+
+
+def test_rotation_matrix_kernel_is_numpys():
+    """``PhiModel.R_nb``'s compiled rotation matrix is ``base.transform.quat_to_R``'s, to the bit (unit and
+    non-unit quaternions)."""
+    from bins500_graph.base.transform import quat_to_R
+    from bins500_graph.filter.phi.kernels import quat_to_R_normalised
+
+    rng = np.random.default_rng(2)
+    for i in range(2000):
+        q = rng.normal(size=4) * 10 ** rng.uniform(-1, 1)
+        if i % 2:
+            q /= np.linalg.norm(q)
+        np.testing.assert_array_equal(quat_to_R_normalised(q), quat_to_R(q))

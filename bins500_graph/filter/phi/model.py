@@ -17,11 +17,11 @@ from typing import ClassVar
 import numpy as np
 
 from bins500_graph.base import earth
-from bins500_graph.base.transform import quat_multiply, quat_to_R, rotvec_to_quat
+from bins500_graph.base.transform import quat_multiply, rotvec_to_quat
 from bins500_graph.config.filter import FilterSettings, RobustSettings
 from bins500_graph.filter.model_base import ModelBase
 from bins500_graph.filter.phi.error_model import fill_Qc
-from bins500_graph.filter.phi.kernels import inject_nav, propagate_segment
+from bins500_graph.filter.phi.kernels import inject_nav, propagate_segment, quat_to_R_normalised
 from bins500_graph.filter.phi.measurements import MEASUREMENTS
 from bins500_graph.filter.state import NAV_ERROR_SIZE, StateLayout, layout
 from bins500_graph.strapdown.ned import NAV_H, NAV_LAT, NAV_LON, NAV_Q, NAV_SIZE, NAV_VEL
@@ -81,7 +81,7 @@ class PhiModel(ModelBase):
     # ---- geometry
     @property
     def R_nb(self) -> np.ndarray:
-        return quat_to_R(self.nav[NAV_Q])
+        return quat_to_R_normalised(self.nav[NAV_Q])  # base.transform.quat_to_R, compiled
 
     def pos_diff_ned(self, lat: float, lon: float, h: float) -> np.ndarray:
         """Computed position minus (lat, lon, h), NED metres (3,)."""
