@@ -158,3 +158,34 @@ def test_rotation_matrix_kernel_is_numpys():
         if i % 2:
             q /= np.linalg.norm(q)
         np.testing.assert_array_equal(quat_to_R_normalised(q), quat_to_R(q))
+
+
+def test_gnss_rows_kernels_repeat_the_numpy_reference():
+    """The phi model's compiled GNSS position and velocity rows against their numpy reference, to the bit
+    (latitudes to 80 deg, longitudes across the date line, lever arms, rates)."""
+    from bins500_graph.filter.phi import measurements as ms
+    from bins500_graph.filter.phi.model import PhiModel
+    from bins500_graph.filter.protocol import GnssPosition, GnssVelocity
+    from bins500_graph.filter.state import layout
+
+    rng = np.random.default_rng(4)
+    m = PhiModel.__new__(PhiModel)
+    m.layout = layout("full33", ("mount",))
+    m.n = m.layout.size
+    m.t, m.dt, m.k = np.arange(10) * 1e-3, np.full(10, 1e-3), 7
+    m.hist_dth = np.zeros((2, 3))
+    for trial in range(300):
+        q = rng.normal(size=4)
+        m.nav = np.concatenate([[rng.uniform(-1.4, 1.4), rng.uniform(-np.pi, np.pi), rng.uniform(-50, 3000)],
+                                rng.normal(size=3) * 20, q / np.linalg.norm(q)])
+        m.hist_dth[1] = rng.normal(size=3) * 1e-3
+        lever = rng.normal(size=3)
+        sd = rng.uniform(0.01, 3, 3)
+        fix = GnssPosition(m.nav[0] + rng.normal() * 1e-5, m.nav[1] + rng.normal() * 1e-5 + (trial % 2) * 2 * np.pi,
+                           m.nav[2] + rng.normal(), sd, m.t[6] + 3e-4, lever)
+        vel = GnssVelocity(m.nav[3:6] + rng.normal(size=3) * 0.1, sd, rng.normal(size=3), lever)
+        for fast, ref, obs in ((ms.rows_gnss_pos, ms.rows_gnss_pos_reference, fix),
+                               (ms.rows_gnss_vel, ms.rows_gnss_vel_reference, vel)):
+            a, b = fast(m, obs), ref(m, obs)
+            for x, y in ((a.z, b.z), (a.H, b.H), (a.R, b.R), (a.clock_u, b.clock_u)):
+                np.testing.assert_array_equal(x, y)

@@ -29,8 +29,84 @@ from bins500_graph.strapdown.kernels import quat_to_R_nb
 from bins500_graph.strapdown.ned import NAV_H, NAV_LAT, NAV_VEL
 
 
+@njit(cache=True)
+def gnss_pos_kernel(nav, R_nb, lever_b, lat, lon, h, extrap, sd, n, i_pos, i_att):
+    """Compiled :func:`rows_gnss_pos`: ``(z (3,), H (3, n), R (3, 3))``, the numpy reference's operations in
+    its order (``pos_diff_ned``, the lever arm by BLAS ``gemv``), so the same bits."""
+    lever_n = np.dot(R_nb, lever_b)
+    lat_c, h_c = nav[NAV_LAT], nav[NAV_H]
+    r_m, r_n = radii_nb(lat_c)
+    d_lon = (nav[1] - lon + np.pi) % (2 * np.pi) - np.pi
+    diff = np.array([(lat_c - lat) * (r_m + h_c), d_lon * (r_n + h_c) * np.cos(lat_c), -(h_c - h)])
+    z = np.empty(3)
+    H = np.zeros((3, n))
+    R = np.zeros((3, 3))
+    S = np.zeros((3, 3))
+    skew_into(S, lever_n)
+    for r in range(3):
+        z[r] = (diff[r] + lever_n[r]) + nav[3 + r] * extrap
+        H[r, i_pos + r] = 1.0
+        for c in range(3):
+            H[r, i_att + c] = S[r, c]
+        R[r, r] = sd[r] * sd[r]
+    return z, H, R
+
+
+@njit(cache=True)
+def gnss_vel_kernel(nav, R_nb, omega_ib_b, lever_b, vel_obs, tan_lat, sd, n, i_vel, i_att, i_bg):
+    """Compiled :func:`rows_gnss_vel`: ``(z (3,), H (3, n), R (3, 3))``, the numpy reference's operations in
+    its order (``earth_rate_n + transport_rate_n``; ``tan`` from numpy, whose ``tan`` differs from the C
+    library's in the last bit; the products by BLAS ``gemv``/``gemm`` in the same layouts), so the same bits."""
+    lat, h, vn, ve = nav[NAV_LAT], nav[NAV_H], nav[3], nav[4]
+    r_m, r_n = radii_nb(lat)
+    w_in = np.array([OMEGA_IE * np.cos(lat) + ve / (r_n + h), 0.0 * lat + -vn / (r_m + h),
+                     -OMEGA_IE * np.sin(lat) + -ve * tan_lat / (r_n + h)])
+    omega_nb_b = omega_ib_b - np.dot(R_nb.T, w_in)
+    arm = np.array([omega_nb_b[1] * lever_b[2] - omega_nb_b[2] * lever_b[1],
+                    omega_nb_b[2] * lever_b[0] - omega_nb_b[0] * lever_b[2],
+                    omega_nb_b[0] * lever_b[1] - omega_nb_b[1] * lever_b[0]])
+    u_n = np.dot(R_nb, arm)
+    S = np.zeros((3, 3))
+    skew_into(S, lever_b)
+    B = np.dot(-R_nb, S)
+    skew_into(S, u_n)
+    z = np.empty(3)
+    H = np.zeros((3, n))
+    R = np.zeros((3, 3))
+    for r in range(3):
+        z[r] = (nav[3 + r] + u_n[r]) - vel_obs[r]
+        H[r, i_vel + r] = 1.0
+        for c in range(3):
+            H[r, i_att + c] = S[r, c]
+            H[r, i_bg + c] = B[r, c]
+        R[r, r] = sd[r] * sd[r]
+    return z, H, R
+
+
 def rows_gnss_pos(model: ModelBase, obs: GnssPosition) -> Rows:
-    """Position of the antenna (lever arm ``R_nb lever_b``), extrapolated to the fix time."""
+    """Position of the antenna (lever arm ``R_nb lever_b``), extrapolated to the fix time (compiled:
+    :func:`gnss_pos_kernel`; :func:`rows_gnss_pos_reference` in numpy)."""
+    lay = model.layout
+    z, H, R = gnss_pos_kernel(model.nav, model.R_nb, np.asarray(obs.lever_b, float), float(obs.lat),
+                              float(obs.lon), float(obs.h), float(obs.t_s - model.t[model.k - 1]),
+                              np.asarray(obs.sd_n, float), model.n, lay.start("pos"), lay.start("att"))
+    # the time-offset sensitivity of a position innovation: the velocity
+    return Rows(z, H, R, clock_u=model.nav[NAV_VEL].copy())
+
+
+def rows_gnss_vel(model: ModelBase, obs: GnssVelocity) -> Rows:
+    """Velocity of the antenna (lever arm x angular rate relative to the navigation frame) (compiled:
+    :func:`gnss_vel_kernel`; :func:`rows_gnss_vel_reference` in numpy)."""
+    lay, nav = model.layout, model.nav
+    z, H, R = gnss_vel_kernel(nav, model.R_nb, model.omega_ib_b(), np.asarray(obs.lever_b, float),
+                              np.array(obs.vel_n, float), float(np.tan(nav[NAV_LAT])),
+                              np.asarray(obs.sd_n, float), model.n, lay.start("vel"), lay.start("att"),
+                              lay.start("bg"))
+    return Rows(z, H, R, clock_u=obs.acc_n)
+
+
+def rows_gnss_pos_reference(model: ModelBase, obs: GnssPosition) -> Rows:
+    """:func:`rows_gnss_pos` in numpy (the kernel's reference)."""
     lay = model.layout
     lever_n = model.R_nb @ obs.lever_b
     extrap = obs.t_s - model.t[model.k - 1]
@@ -38,12 +114,11 @@ def rows_gnss_pos(model: ModelBase, obs: GnssPosition) -> Rows:
     H = np.zeros((3, model.n))
     H[:, lay["pos"]] = np.eye(3)
     H[:, lay["att"]] = skew(lever_n)
-    # the time-offset sensitivity of a position innovation: the velocity
     return Rows(z, H, np.diag(obs.sd_n ** 2), clock_u=model.nav[NAV_VEL].copy())
 
 
-def rows_gnss_vel(model: ModelBase, obs: GnssVelocity) -> Rows:
-    """Velocity of the antenna (lever arm x angular rate relative to the navigation frame)."""
+def rows_gnss_vel_reference(model: ModelBase, obs: GnssVelocity) -> Rows:
+    """:func:`rows_gnss_vel` in numpy (the kernel's reference)."""
     lay, nav = model.layout, model.nav
     R_nb = model.R_nb
     lat, h = nav[NAV_LAT], nav[NAV_H]
