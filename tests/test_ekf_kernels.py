@@ -189,3 +189,44 @@ def test_gnss_rows_kernels_repeat_the_numpy_reference():
             a, b = fast(m, obs), ref(m, obs)
             for x, y in ((a.z, b.z), (a.H, b.H), (a.R, b.R), (a.clock_u, b.clock_u)):
                 np.testing.assert_array_equal(x, y)
+
+
+@pytest.mark.parametrize("with_u", [True, False])
+def test_clock_sensitivity_step_repeats_the_numpy_reference(with_u):
+    """The clock diagnostic's compiled step (state sensitivity through the filter's gain, its rows and
+    weights) against the numpy one, over a chain of updates, to the bit."""
+    from bins500_graph.filter.clock import ClockSensitivity
+
+    rng = np.random.default_rng(9)
+    fast, ref = ClockSensitivity(33, 10.0), ClockSensitivity(33, 10.0)
+    upd = RobustUpdater(0.99, 0.99999, np.full(33, 1e-14), np.full(33, np.inf))
+    for trial in range(60):
+        P, z, H, R = _case(rng, m=2 + trial % 2)
+        out = upd.update(P, z, H, R, "x", robust=False)
+        u = rng.normal(size=len(z)) if with_u else None
+        fast.update(H, out, u, 10.0 + trial, z, out.S_diag)
+        ref.update_reference(H, out, u, 10.0 + trial, z, out.S_diag)
+        np.testing.assert_array_equal(fast.sig, ref.sig)
+    assert len(fast.rows) == len(ref.rows) == (60 if with_u else 0)
+    for a, b in zip(fast.rows, ref.rows):
+        assert a[0] == b[0]
+        for x, y in zip(a[1:], b[1:]):
+            np.testing.assert_array_equal(x, y)
+
+
+def test_nonfinite_part_names_the_part():
+    from bins500_graph.filter.phi.model import PhiModel
+    from bins500_graph.filter.recovery import nonfinite_part
+    from bins500_graph.filter.sensors import Compensation
+
+    m = PhiModel.__new__(PhiModel)
+    m.nav, m.P, m.comp = np.ones(10), np.eye(33), Compensation()
+    assert nonfinite_part(m) is None
+    m.comp.E_a[1, 2] = np.inf
+    assert nonfinite_part(m) == "sensor compensation"
+    m.comp.E_a[1, 2], m.comp.odo_scale = 0.0, np.nan
+    assert nonfinite_part(m) == "sensor compensation"
+    m.P[3, 30] = np.nan
+    assert nonfinite_part(m) == "covariance"
+    m.nav[7] = -np.inf
+    assert nonfinite_part(m) == "navigation state"

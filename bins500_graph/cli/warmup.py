@@ -72,6 +72,8 @@ KERNELS: tuple[tuple[str, str, str, tuple, float], ...] = (
     ("phi", "filter.phi.kernels", "quat_to_R_normalised", (F1,), 0.2),
     ("phi", "filter.phi.measurements", "gnss_pos_kernel", (F1, F2, F1, f8, f8, f8, f8, F1, i8, i8, i8), 0.8),
     ("phi", "filter.phi.measurements", "gnss_vel_kernel", (F1, F2, F1, F1, F1, f8, F1, i8, i8, i8, i8), 1.2),
+    ("phi", "filter.ekf_kernels", "nonfinite_code", (F1, F2, F1, F1, F2, F2, F1, F1, f8), 0.3),
+    ("phi", "filter.clock", "sensitivity_step", (F2, F2, F2, F1, f8, b1, F1, f8), 0.8),
     ("phi", "filter.sensors", "inject_compensation", (F1, F1, F1, F2, F2, F1, F1, f8, I1, I2, I2, i8), 0.5),
     ("bins500-17", "filter.wander17.kernels", "propagate_segment17",
      (F1, F2, F2, F2, F2, F1r, i8, i8, F2, F1, F2, F1, F2, F2, F2, I1, I2, I2, F1, i8, i8, F1, F2, F2, i8, I1, F2,

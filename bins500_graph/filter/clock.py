@@ -25,6 +25,7 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
+from numba import njit
 
 CLOCK_WINDOW_S = 60.0  # windows of the time-offset estimate [s]
 CLOCK_THRESHOLD_S = 0.005  # a window is flagged when |offset| exceeds this and CLOCK_SIGMA sigmas
@@ -59,20 +60,50 @@ class ClockSensitivity:
         (``outcome.gain``) to it; a measurement that is not GNSS (``u`` None: no response to the GNSS time
         tags) is not recorded, but its gain still acts on the state sensitivity (``sigma+ = sigma- - K H
         sigma-``)."""
+        if outcome.dx is None:
+            return  # rejected: neither used here nor by the filter (nor recorded)
+        H = np.ascontiguousarray(H, dtype=float)
+        Kt = np.ascontiguousarray(outcome.gain.T)  # the gain's transpose (m, n), C-ordered as the updater makes it
+        if u is None:
+            m = len(H)
+            self.sig = sensitivity_step(self.sig, H, Kt, np.zeros(m), 0.0, False, np.ones(m), 1.0)[1]
+            return
+        s, self.sig, w = sensitivity_step(self.sig, H, Kt, np.array(u, float), float(t_s - self.t_ref), True,
+                                          np.asarray(S_diag, float), float(outcome.inflation))
+        self.rows.append((float(t_s), np.array(z, float), s, w))
+
+    def update_reference(self, H, outcome, u, t_s, z, S_diag) -> None:
+        """:meth:`update` in numpy (the reference of :func:`sensitivity_step`)."""
         if u is None:
             if outcome.dx is not None:
                 self.sig = self.sig - outcome.gain @ (H @ self.sig)
             return
         u = np.asarray(u, float)
-        s_u = np.empty((len(u), 2))
-        s_u[:, 0] = u
-        s_u[:, 1] = u * (t_s - self.t_ref)
-        s = H @ self.sig + s_u  # (m, 2)
+        s = H @ self.sig + np.stack([u, u * (t_s - self.t_ref)], axis=1)  # (m, 2)
         if outcome.dx is None:
-            return  # rejected: neither used here nor by the filter
+            return
         w = 1.0 / (np.maximum(S_diag, 1e-300) * outcome.inflation)
         self.rows.append((float(t_s), np.asarray(z, float).copy(), s, w))
         self.sig = self.sig - outcome.gain @ s
+
+
+@njit(cache=True)
+def sensitivity_step(sig, H, Kt, u, dt_ref, with_u, S_diag, inflation):
+    """One used update of :class:`ClockSensitivity` compiled: ``s = H sig + [u, u dt_ref]`` (``with_u``; else
+    ``H sig``), ``sig+ = sig - K s`` (``K = Kt^T``, F-ordered as numpy's gain: the same BLAS calls, the same
+    bits), and the weights ``1 / (max(S_ii, 1e-300) inflation)``; returns ``(s, sig+, w)``."""
+    m = H.shape[0]
+    s = np.dot(H, sig)
+    w = np.zeros(m)
+    if with_u:
+        for i in range(m):
+            s[i, 0] = s[i, 0] + u[i]
+            s[i, 1] = s[i, 1] + u[i] * dt_ref
+            v = S_diag[i]
+            if v < 1e-300:
+                v = 1e-300
+            w[i] = 1.0 / (v * inflation)
+    return s, sig - np.dot(Kt.T, s), w
 
 
 def gnss_acceleration(t_s: np.ndarray, vel_n: np.ndarray) -> np.ndarray:

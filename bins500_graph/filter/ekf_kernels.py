@@ -154,3 +154,18 @@ def gated_joseph(P, z, H, R, g_inf, g_rej, may_reject, var_min, var_max):
     clamp_diagonal_kernel(P_new, var_min, var_max)
     P[:, :] = P_new
     return code, nis, inflation, dx, Kt, S_diag, ln_det
+
+
+@njit(cache=True)
+def nonfinite_code(nav, P, b_g, b_a, E_g, E_a, mount, ref_lever, odo_scale):
+    """Which part of a model is not finite, every element tested: 0 none, 1 the navigation state ``nav``, 2 the
+    covariance ``P``, 3 the sensor compensation (:class:`~bins500_graph.filter.sensors.Compensation`'s arrays
+    and odometer scale), for :func:`bins500_graph.filter.recovery.nonfinite_part`."""
+    if not _all_finite(nav):
+        return 1
+    if not _all_finite(P):
+        return 2
+    if not (_all_finite(b_g) and _all_finite(b_a) and _all_finite(E_g) and _all_finite(E_a) and _all_finite(mount)
+            and _all_finite(ref_lever) and np.isfinite(odo_scale)):
+        return 3
+    return 0

@@ -55,7 +55,6 @@ Groves, P. D. (2013), sections 14.3.3 (initialisation) and 17.3 (integrity monit
 from __future__ import annotations
 
 import logging
-import math
 
 import numpy as np
 
@@ -88,16 +87,18 @@ EXIT_NUMERICAL = 4
 
 def nonfinite_part(model: ErrorModel) -> str | None:
     """Which part of ``model`` is not finite (``"navigation state"``, ``"covariance"``, ``"sensor
-    compensation"``), or None."""
-    # a sum is finite only if every term is (a NaN or an infinity anywhere propagates; a finite overflow
-    # to inf needs entries near 1e308, which the covariance bounds never allow): one reduction each
-    if not math.isfinite(float(np.sum(model.nav_ned()))):
-        return "navigation state"
-    if not math.isfinite(float(np.sum(model.P))):
-        return "covariance"
-    if not math.isfinite(float(np.sum(model.comp.vector()))):
-        return "sensor compensation"
-    return None
+    compensation"``), or None; every element tested, in one compiled call
+    (:func:`bins500_graph.filter.ekf_kernels.nonfinite_code`)."""
+    from bins500_graph.filter.ekf_kernels import nonfinite_code
+
+    c = model.comp
+    code = nonfinite_code(model.nav_ned(), model.P, c.b_g, c.b_a, c.E_g, c.E_a, c.mount, c.ref_lever,
+                          float(c.odo_scale))
+    return NONFINITE_PARTS[code]
+
+
+#: :func:`nonfinite_part`'s answers by the kernel's code
+NONFINITE_PARTS = (None, "navigation state", "covariance", "sensor compensation")
 
 
 def check_finite(trajectory, t_nav_start: float) -> None:
