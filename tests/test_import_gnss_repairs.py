@@ -242,3 +242,82 @@ def test_static_hold_during_stops_is_not_reduced():
     starts, lengths = hold_runs(frame)
     np.testing.assert_array_equal(starts, [0, 2, 5])
     np.testing.assert_array_equal(lengths, [2, 3, 1])
+
+
+def _manoeuvring_fixes(rate_hz=4.0, T=120.0, sd_pos=0.01, sd_vel=0.05, lag_s=0.0, seed=3):
+    """Fixes of a car weaving and braking (exact kinematics): positions at the epochs with ``sd_pos``
+    noise, velocities with ``sd_vel`` noise taken ``lag_s`` before their time tag."""
+    import pandas as pd
+
+    from bins500_graph.base.earth import radii
+
+    rng = np.random.default_rng(seed)
+    t = np.arange(0.0, T, 1.0 / rate_hz)
+
+    def kin(tt):  # north/east position and velocity: 8 m/s, sinusoidal weave and speed changes
+        n = 8.0 * tt + 6.0 * np.sin(0.4 * tt)
+        e = 15.0 * np.sin(0.3 * tt)
+        return n, e, 8.0 + 2.4 * np.cos(0.4 * tt), 4.5 * np.cos(0.3 * tt)
+
+    n, e, _, _ = kin(t)
+    _, _, vn, ve = kin(t - lag_s)
+    lat0, lon0, h = 0.7, 0.2, 100.0
+    r_n, r_e = radii(lat0)
+    n = n + rng.normal(0, sd_pos, len(t))
+    e = e + rng.normal(0, sd_pos, len(t))
+    g = pd.DataFrame({"lat": lat0 + n / (r_n + h), "lon": lon0 + e / ((r_e + h) * np.cos(lat0)), "h": h,
+                      "vel_n": vn + rng.normal(0, sd_vel, len(t)), "vel_e": ve + rng.normal(0, sd_vel, len(t)),
+                      "vel_d": rng.normal(0, sd_vel, len(t)),
+                      "sd_n": sd_pos, "sd_e": sd_pos, "sd_d": 2 * sd_pos,
+                      "sd_vel_n": sd_vel, "sd_vel_e": sd_vel, "sd_vel_d": sd_vel,
+                      "fix": FIX_RTK_FIXED, "num_sats": 20}, index=pd.Index(t, name="t_s"))
+    return g, kin
+
+
+def test_a_lagging_velocity_is_measured_from_the_positions_and_resampled():
+    """Velocity 0.13 s late against RTK positions (the real rtklib drive's case): the lag comes back from
+    the position differences alone, and the repaired velocity is the vehicle's at the position epochs."""
+    from bins500_graph.io.importers.gnss import align_velocity, velocity_lag
+
+    g, kin = _manoeuvring_fixes(lag_s=0.13)
+    found = velocity_lag(g)
+    assert found["lag_s"] == pytest.approx(0.13, abs=0.01)
+    assert found["rms_unshifted_mps"] > 1.5 * found["rms_mps"]  # 1.65: 0.08 m/s of position-difference noise in both
+    out, repairs = align_velocity(g, path="x.pos")
+    assert [r["kind"] for r in repairs] == ["gnss_velocity_lag"] and "lags its positions by 0.1" in repairs[0]["message"]
+    t = g.index.to_numpy()
+    _, _, vn, ve = kin(t)
+    ok = np.isfinite(out["vel_n"].to_numpy())
+    assert ok[:-1].all() and not ok[-1]  # the last epoch would need a later one: no velocity
+    err_after = np.hypot(out["vel_n"].to_numpy()[ok] - vn[ok], out["vel_e"].to_numpy()[ok] - ve[ok])
+    err_before = np.hypot(g["vel_n"].to_numpy() - vn, g["vel_e"].to_numpy() - ve)
+    assert np.sqrt(np.mean(err_after ** 2)) < 0.07 < np.sqrt(np.mean(err_before ** 2))  # 0.05 m/s noise
+    g2, _ = _manoeuvring_fixes(lag_s=0.13)
+    assert g.equals(g2)
+
+
+@pytest.mark.parametrize("case", ["no lag", "single point"])
+def test_a_velocity_is_left_alone_where_no_lag_is_shown(case):
+    """No lag: nothing repaired.  Single-point positions (2.5 m at 1 Hz) cannot resolve a 0.13 s lag:
+    nothing repaired either (a repair needs the positions to show it)."""
+    from bins500_graph.io.importers.gnss import align_velocity
+
+    g, _ = (_manoeuvring_fixes() if case == "no lag"
+            else _manoeuvring_fixes(rate_hz=1.0, T=300.0, sd_pos=2.5, sd_vel=0.1, lag_s=0.13))
+    out, repairs = align_velocity(g)
+    assert repairs == [] and out is g
+
+
+def test_a_jump_of_the_solution_is_found_from_the_gnss_table_alone():
+    """A 15 cm step of RTK positions (1 cm sigma) that the velocities do not explain, as at a float-to-fixed
+    change on the real drive: found at that epoch and nowhere else."""
+    from bins500_graph.base.earth import radii
+    from bins500_graph.io.importers.gnss import position_jumps
+
+    g, _ = _manoeuvring_fixes()
+    assert len(position_jumps(g)) == 0
+    t = g.index.to_numpy()
+    k = int(np.searchsorted(t, 60.0))
+    r_n, _ = radii(0.7)
+    g.iloc[k:, g.columns.get_loc("lat")] += 0.15 / (r_n + 100.0)
+    assert position_jumps(g).tolist() == [t[k]]

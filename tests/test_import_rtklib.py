@@ -169,6 +169,16 @@ def test_real_drive_acceptance(tmp_path):
     assert rec.meta.height_reference == "ellipsoid" and rec.meta.time_system == "gps"
     timing = rec.meta.source["time"]
     assert abs(timing["clock_drift_ppm"]) < 100 and timing["clock_residual_rms_ms"] < 8.0
+    # the .pos velocity lags its own positions (measured 0.128 s, misfit 0.143 -> 0.045 m/s): resampled at
+    # the position epochs; after that the GNSS table shows one jump of the solution itself, the 17 cm step
+    # where the RTK solution returns from 8 float epochs to fixed (41.13 s, docs/real-data.md)
+    from bins500_graph.io.importers.gnss import position_jumps, velocity_lag
+
+    lag = [r for r in rec.meta.source["repairs"] if r["kind"] == "gnss_velocity_lag"]
+    assert len(lag) == 1 and "lags its positions by 0.12" in lag[0]["message"]
+    assert abs(velocity_lag(rec.gnss)["lag_s"]) < 0.01
+    jumps = position_jumps(rec.gnss)
+    assert len(jumps) == 1 and jumps[0] == pytest.approx(41.13, abs=0.01)
     assert [hashlib.sha256(p.read_bytes()).hexdigest() for p in (imu, tag, pos)] == before
 
 

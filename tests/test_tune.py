@@ -139,14 +139,92 @@ def test_motion_noise_scale_interpolates_the_consistent_scale(monkeypatch):
             s = cfg["filter"]["noise"]["gyro_arw_deg_rth"] / 0.005
             nis = ratio_of_scale(s) * _chi2.median(3)
             return type("R", (), {"innovations": pd.DataFrame({"kind": ["gnss_pos"] * 5, "nis": [nis] * 5,
-                                                               "dof": [3] * 5})})()
+                                                               "dof": [3] * 5, "status": ["accepted"] * 5,
+                                                               "t_s": np.arange(5.0)}),
+                                  "info": {}})()
         return run
 
     cfg = load_config(None)
     monkeypatch.setattr(tuning, "run_forward", fake(lambda s: 20.0 / s ** 2))  # crosses 1 at sqrt(20)
     s, passes = tuning.motion_noise_scale(None, cfg)
-    assert s == pytest.approx(math.sqrt(20.0), rel=1e-9) and [p["scale"] for p in passes] == [1.0, 3.0, 10.0]
+    # the grid, then the lock check at the interpolated scale (no re-initialisation: it is kept)
+    assert s == pytest.approx(math.sqrt(20.0), rel=1e-9)
+    assert [p["scale"] for p in passes] == pytest.approx([1.0, 3.0, 10.0, math.sqrt(20.0)])
     monkeypatch.setattr(tuning, "run_forward", fake(lambda s: 0.8 / s))  # consistent at rest already
     assert tuning.motion_noise_scale(None, cfg)[0] == 1.0
     monkeypatch.setattr(tuning, "run_forward", fake(lambda s: 1e4 / s))  # beyond the grid: its end
     assert tuning.motion_noise_scale(None, cfg)[0] == 10.0
+
+
+def test_motion_noise_scale_goes_up_until_the_filter_keeps_its_lock(monkeypatch):
+    """A scale whose median NIS is consistent but whose pass re-initialises (the filter lost its aiding in
+    a hard stretch) is not taken: the next grid value up that needs no re-initialisation is; a
+    re-initialisation that follows a jump of the GNSS solution itself does not count against the lock."""
+    import pandas as pd
+    from scipy.stats import chi2 as _chi2
+
+    from bins500_graph.cli.commands import tuning
+
+    def fake(reinit_below, t_from=50.0):
+        def run(rec, cfg, cal=None):
+            s = cfg["filter"]["noise"]["gyro_arw_deg_rth"] / 0.005
+            nis = 20.0 / s ** 2 * _chi2.median(3)
+            events = [{"t_from_s": t_from}] if s < reinit_below else []
+            return type("R", (), {"innovations": pd.DataFrame({"kind": ["gnss_pos"] * 5, "nis": [nis] * 5,
+                                                               "dof": [3] * 5, "status": ["accepted"] * 5,
+                                                               "t_s": np.arange(5.0)}),
+                                  "info": {"reinit": events}})()
+        return run
+
+    cfg = load_config(None)
+    no_jumps = type("Rec", (), {"gnss": None})()
+    monkeypatch.setattr(tuning, "run_forward", fake(reinit_below=9.0))
+    s, passes = tuning.motion_noise_scale(no_jumps, cfg)
+    assert s == 10.0  # sqrt(20) = 4.47 re-initialises; 10 does not
+    assert passes[-1]["scale"] == pytest.approx(math.sqrt(20.0)) and passes[-1]["reinit"] == 1
+    monkeypatch.setattr(tuning, "run_forward", fake(reinit_below=1e9))
+    assert tuning.motion_noise_scale(no_jumps, cfg)[0] == 30.0  # never locked: the lock grid's end
+    # the same re-initialisations, each starting at a jump of the solution: the fixes', not the filter's
+    monkeypatch.setattr(tuning, "run_forward", fake(reinit_below=1e9, t_from=50.0))
+    monkeypatch.setattr(tuning, "position_jumps", lambda gnss: np.array([49.8]))
+    with_gnss = type("Rec", (), {"gnss": [0.0]})()
+    assert tuning.motion_noise_scale(with_gnss, cfg)[0] == pytest.approx(math.sqrt(20.0))
+
+
+@pytest.fixture(scope="module")
+def rtk_like_drives(drive_factory):
+    """The MEMS drive without the simulator's multipath outlier (every fix consistent), and the same drive
+    with one genuinely bad fix: 5 m north at t = 150 s under the stated 0.5 m sigma."""
+    import dataclasses
+
+    from bins500_graph.base.earth import radii
+
+    rec = drive_factory("figure8", duration_s=180.0, align_s=60.0, imu_rate_hz=100.0, seed=7, sensor="mems")
+    g = rec.gnss
+    bad_t = [o["t_s"] for o in rec.meta.true_sensor_errors["gnss_outliers"]]
+    clean = dataclasses.replace(rec, gnss=g.drop(index=[t for t in g.index if any(abs(t - b) < 1e-6 for b in bad_t)]))
+    g2 = clean.gnss.copy()
+    i = int(np.argmin(np.abs(g2.index.to_numpy() - 150.0)))
+    r_n, _ = radii(float(g2["lat"].iloc[i]))
+    g2.iloc[i, g2.columns.get_loc("lat")] += 5.0 / (r_n + float(g2["h"].iloc[i]))
+    return clean, dataclasses.replace(clean, gnss=g2), float(g2.index[i])
+
+
+def test_tune_accepts_every_consistent_fix_and_rejects_a_bad_one(rtk_like_drives):
+    """Issue 16: "no fix rejected while the filter is consistent".  On a drive whose fixes are all consistent
+    the tuned filter accepts every GNSS update and never re-initialises; with one fix 5 m off (10 sigma)
+    exactly that fix is rejected, found as a jump of the solution by the GNSS table alone, and classified as
+    the fixes' inconsistency (none left to the filter)."""
+    from bins500_graph.cli.commands.tuning import apply_tune
+
+    cfg = load_config(None, {"filter.tune": "auto"})
+    clean, bad, t_bad = rtk_like_drives
+    _, block = apply_tune(clean, cfg)
+    rej = block["rejections"]
+    assert rej["gnss_updates"] > 200 and rej["gnss_rejected"] == 0 and rej["reinit"] == 0
+    assert rej["gnss_jumps_t_s"] == []
+    _, block = apply_tune(bad, cfg)
+    rej = block["rejections"]
+    assert rej["gnss_jumps_t_s"][0] == pytest.approx(t_bad)  # the step out (and back, the next epoch)
+    assert rej["gnss_rejected"] == 1 and rej["rejected_after_gnss_jump"] == 1
+    assert rej["rejected_filter_inconsistent"] == 0 and rej["reinit"] == 0

@@ -10,6 +10,18 @@ Two steps, both recorded in the ``tune`` block of ``summary.json``:
    GNSS updates (rejected ones included, so a gate cannot hide the mismatch) equals the chi-square median
    of its dof.  ``s`` is found on the grid 1, 3, 10 by log-log interpolation (clamped to [1, 10]); it
    is never below 1 (motion never removes noise).  Only with GNSS and only when step 1 tuned.
+3. The median says nothing about the tails: a filter whose median NIS is right can still lose its
+   aiding in the hard stretches of a drive (a MEMS unit in a tight turn), reject the consistent fixes that
+   follow and re-initialise.  ``s`` from step 2 is therefore checked by a forward pass at ``s``; when that
+   pass re-initialised from GNSS (the divergence protection of :mod:`bins500_graph.filter.recovery`), the
+   next grid value above it (3, 10, 30) is taken until a pass keeps its lock.  A re-initialisation whose
+   run of rejections starts at a jump of the GNSS solution itself (a fix step its own velocities do not
+   explain, :func:`bins500_graph.io.importers.gnss.position_jumps`: an RTK ambiguity fixed anew) is the
+   fixes' inconsistency, not the filter's, and does not count against the lock.
+4. The rejected GNSS updates of the chosen pass (the run's own: the same configuration) are classified
+   in the ``tune`` block's ``rejections``: within :data:`JUMP_WINDOW_S` after a jump of the solution
+   (the fixes are inconsistent; the gate is right to hold them off until it re-initialises), or otherwise
+   (the filter was inconsistent: its covariance did not cover its error).
 """
 
 from __future__ import annotations
@@ -24,12 +36,18 @@ from scipy.stats import chi2
 
 from bins500_graph.base.errors import Bins500Error
 from bins500_graph.filter.forward import run_forward
+from bins500_graph.io.importers.gnss import position_jumps
 from bins500_graph.identify.tune import TUNE_CHOICES, auto_tune
 from bins500_graph.prefilter.stage import clean_imu
 
 log = logging.getLogger(__name__)
 
 SCALE_GRID = (1.0, 3.0, 10.0)
+#: the lock check (step 3 of the module docstring) goes up this grid at most
+LOCK_GRID = (3.0, 10.0, 30.0)
+#: a run of rejections that starts this long after a jump of the GNSS solution at most, or a rejection
+#: this long after it, is the jump's (the protection re-initialises after 8 rejections: 2 s at 4 Hz)
+JUMP_WINDOW_S = 3.0
 NOISE_KEYS = ("gyro_arw_deg_rth", "accel_vrw_mps_rth")
 
 
@@ -55,25 +73,85 @@ def median_nis_ratio(result) -> float:
     return float(np.median(inn["nis"].to_numpy(float) / chi2.median(inn["dof"].to_numpy(float))))
 
 
-def motion_noise_scale(rec, cfg: Mapping[str, Any], calibration=None) -> tuple[float, list[dict]]:
-    """``(s, passes)``: the white-noise scale that makes the GNSS innovations consistent (module docstring)."""
-    passes = []
-    for s in SCALE_GRID:
-        res = run_forward(rec, _scaled(cfg, s), calibration)
-        r = median_nis_ratio(res)
-        passes.append({"scale": s, "median_nis_ratio": r})
-        log.info("--tune auto: noise x%g: median NIS / chi2 median %.3g", s, r)
-        if np.isfinite(r) and r <= 1.0:
-            break
+def _after(t: np.ndarray, jumps: np.ndarray, window_s: float) -> np.ndarray:
+    """For each time in ``t``: is there a jump in ``[t - window_s, t]``?"""
+    t = np.asarray(t, float)
+    if not len(jumps):
+        return np.zeros(len(t), bool)
+    i = np.searchsorted(jumps, t, side="right") - 1
+    return (i >= 0) & (t - jumps[np.maximum(i, 0)] <= window_s)
+
+
+def classify_rejections(result, jumps: np.ndarray) -> dict[str, Any]:
+    """Step 4 of the module docstring on a forward result: rejected GNSS updates after a jump of the
+    solution (the fixes' inconsistency) and otherwise (the filter's), the jumps, the re-initialisations."""
+    inn = result.innovations
+    gnss = inn[inn["kind"].astype(str).str.startswith("gnss")]
+    rej = gnss[gnss["status"].astype(str) == "rejected"]
+    by_jump = _after(rej["t_s"].to_numpy(float), jumps, JUMP_WINDOW_S)
+    events = result.info.get("reinit", [])
+    ev_jump = _after(np.array([e["t_from_s"] for e in events], float), jumps, 0.5)
+    return {"gnss_updates": len(gnss), "gnss_rejected": len(rej),
+            "rejected_after_gnss_jump": int(by_jump.sum()), "rejected_filter_inconsistent": int((~by_jump).sum()),
+            "rejected_filter_inconsistent_t_s": [round(float(t), 3) for t in rej["t_s"].to_numpy(float)[~by_jump][:20]],
+            "gnss_jumps_t_s": [round(float(t), 3) for t in jumps[:20]],
+            "reinit": len(events), "reinit_after_gnss_jump": int(ev_jump.sum()),
+            "window_s": JUMP_WINDOW_S}
+
+
+def _pass(rec, cfg, calibration, s: float, jumps: np.ndarray) -> dict[str, Any]:
+    """One forward pass with the white noise x ``s``: median NIS ratio, re-initialisations, rejections."""
+    res = run_forward(rec, _scaled(cfg, s), calibration)
+    r = median_nis_ratio(res)
+    c = classify_rejections(res, jumps)
+    out = {"scale": s, "median_nis_ratio": r, "reinit": c["reinit"], "reinit_after_gnss_jump": c["reinit_after_gnss_jump"],
+           "gnss_rejected": c["gnss_rejected"], "gnss_updates": c["gnss_updates"], "rejections": c}
+    log.info("--tune auto: noise x%g: median NIS / chi2 median %.3g, %d re-initialisations (%d after a jump of the "
+             "GNSS solution), %d of %d GNSS updates rejected", s, r, out["reinit"], out["reinit_after_gnss_jump"],
+             out["gnss_rejected"], out["gnss_updates"])
+    return out
+
+
+def _locked(p: dict) -> bool:
+    return p["reinit"] - p["reinit_after_gnss_jump"] == 0
+
+
+def _median_scale(passes: list[dict]) -> float:
+    """Step 2 of the module docstring on the grid passes."""
     ok = [p for p in passes if np.isfinite(p["median_nis_ratio"]) and p["median_nis_ratio"] > 0]
     if not ok or ok[0]["median_nis_ratio"] <= 1.0:
-        return 1.0, passes
+        return 1.0
     for a, b in zip(ok, ok[1:]):
         if b["median_nis_ratio"] <= 1.0:  # log-log interpolation between the bracketing passes
             la, lb = math.log(a["median_nis_ratio"]), math.log(b["median_nis_ratio"])
             x = math.log(a["scale"]) + (0.0 - la) * (math.log(b["scale"]) - math.log(a["scale"])) / (lb - la)
-            return float(min(max(math.exp(x), 1.0), SCALE_GRID[-1])), passes
-    return SCALE_GRID[-1], passes
+            return float(min(max(math.exp(x), 1.0), SCALE_GRID[-1]))
+    return SCALE_GRID[-1]
+
+
+def motion_noise_scale(rec, cfg: Mapping[str, Any], calibration=None) -> tuple[float, list[dict]]:
+    """``(s, passes)``: the white-noise scale that makes the GNSS innovations consistent and keeps the
+    filter locked on its aiding (steps 2 and 3 of the module docstring).  The chosen pass is the one
+    whose ``rejections`` the caller reports (``passes[-1]`` when it was run last, else by scale)."""
+    gnss = getattr(rec, "gnss", None)
+    jumps = position_jumps(gnss) if gnss is not None and len(gnss) else np.zeros(0)
+    passes = []
+    for s in SCALE_GRID:
+        passes.append(_pass(rec, cfg, calibration, s, jumps))
+        r = passes[-1]["median_nis_ratio"]
+        if np.isfinite(r) and r <= 1.0:
+            break
+    s = _median_scale(passes)
+    done = {p["scale"]: p for p in passes}
+    for cand in [s] + [g for g in LOCK_GRID if g > s]:
+        if cand not in done:
+            done[cand] = _pass(rec, cfg, calibration, cand, jumps)
+            done[cand]["check"] = "lock"
+            passes.append(done[cand])
+        if _locked(done[cand]):
+            return cand, passes
+    log.warning("--tune auto: the forward filter re-initialised at every noise scale up to x%g", LOCK_GRID[-1])
+    return LOCK_GRID[-1], passes
 
 
 def apply_tune(rec, cfg: Mapping[str, Any], calibration=None) -> tuple[dict[str, Any], dict[str, Any] | None]:
@@ -88,8 +166,15 @@ def apply_tune(rec, cfg: Mapping[str, Any], calibration=None) -> tuple[dict[str,
     if block["status"] != "tuned" or rec.gnss is None or not len(rec.gnss):
         return tuned, block
     s, passes = motion_noise_scale(rec, tuned, calibration)
+    chosen = next(p for p in passes if p["scale"] == s)
+    for p in passes:
+        if p is not chosen:
+            p.pop("rejections")
     block["motion"] = {"rule": "white noise x s >= 1 so that the median GNSS NIS equals the chi-square median "
-                               "(grid 1, 3, 10, log-log interpolation)", "passes": passes, "scale": s}
+                               "(grid 1, 3, 10, log-log interpolation), then up the grid 3, 10, 30 until a "
+                               "forward pass needs no re-initialisation but after a jump of the GNSS solution",
+                       "passes": passes, "scale": s}
+    block["rejections"] = chosen.pop("rejections")
     if s != 1.0:
         tuned = _scaled(tuned, s)
         for k in NOISE_KEYS:

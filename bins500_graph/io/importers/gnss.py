@@ -11,6 +11,17 @@ Every importer builds its GNSS table (SI, NED, ellipsoidal heights, ``fix`` code
 3. **Missing sigmas** (no sigma column, ROS covariance type UNKNOWN, a ULog without ``eph``, a
    non-finite or non-positive value) are filled from :data:`GNSS_SIGMA_DEFAULTS` by the row's fix
    type, so that a NaN sigma never reaches the filter.
+4. **A velocity that lags its positions** (:func:`align_velocity`): the position differences of
+   consecutive fixes give the mean velocity over each interval, independently of the receiver's
+   velocity; where the receiver's velocity fits them clearly better shifted by a lag ``tau`` (it
+   describes the vehicle ``tau`` before its time tag: a velocity computed over the preceding interval,
+   or delayed by the receiver's or a converter's pipeline), the velocity columns are resampled at the
+   position epochs (``v(t) = v_logged(t + tau)``, linear; the last rows, which would need a later
+   epoch, lose their velocity).  The position time tags are the reference (the fix epoch, which the
+   IMU time tags are matched to).  On the real rtklib drive (u-blox NAV-PVT at 4 Hz through RTKLIB)
+   the velocity lags by 0.128 s: at 3 m/s^2 of braking or turning that is a 0.4 m/s velocity error
+   against a stated sigma of 0.06 m/s, and the filter, pulled off by the velocity updates, rejected
+   the consistent RTK positions that followed (docs/real-data.md).
 
 Each step that changes something logs one warning naming the file and records a repair dict (the
 shape of :meth:`bins500_graph.io.validate.Finding.to_dict`: ``severity, kind, table, message,
@@ -65,6 +76,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from bins500_graph.base.earth import radii
 from bins500_graph.base.tables import (FIX_DGNSS, FIX_NAMES, FIX_NONE, FIX_RTK_FIXED, FIX_RTK_FLOAT,
                                        FIX_SINGLE, GNSS_POS_SD_COLUMNS, GNSS_VEL_COLUMNS, GNSS_VEL_SD_COLUMNS)
 
@@ -83,6 +95,14 @@ HOLD_MIN_RUNS = 5
 HOLD_MIN_MEDIAN_RUN = 2
 HOLD_MIN_REPEATED_FRACTION = 0.5
 MAX_LISTED = 20  # times listed per repair (as io.validate)
+#: velocity lag (step 4): at least this many consecutive triples of fixes, and a repair only when the lag
+#: cuts the RMS velocity misfit by this factor (a lag the position noise cannot resolve leaves the ratio
+#: near 1) and exceeds LAG_MIN_S
+LAG_MIN_PAIRS = 50
+LAG_MIN_RMS_RATIO = 1.25
+LAG_MIN_S = 0.01
+#: a position step beyond this chi-square(2) quantile of its stated sigmas is a jump (the filter's reject gate)
+JUMP_PROB = 0.999999
 
 SPEED_UNITS = {"m/s": 1.0, "km/h": 1.0 / 3.6, "knots": 1852.0 / 3600.0}
 
@@ -196,9 +216,120 @@ def fill_default_sigmas(gnss: pd.DataFrame, *, path=None, what: str = "GNSS") ->
     return out, [repair("gnss_sigma_default", msg, int(rows_filled.sum()))]
 
 
+def _local_ne(gnss: pd.DataFrame) -> np.ndarray:
+    """North/east [m] of each fix about the first (ellipsoid radii at the mean latitude)."""
+    lat = gnss["lat"].to_numpy(float)
+    lon = gnss["lon"].to_numpy(float)
+    h = gnss["h"].to_numpy(float)
+    r_n, r_e = radii(float(np.mean(lat)))
+    return np.column_stack([(lat - lat[0]) * (r_n + h), (lon - lon[0]) * (r_e + h) * np.cos(lat)])
+
+
+def velocity_lag(gnss: pd.DataFrame) -> dict[str, float] | None:
+    """The lag of the velocity columns behind the positions (step 4 of the module docstring).
+
+    Returns None without enough usable triples of fixes (finite velocities, intervals within 1.5 x the
+    median), else ``{"lag_s", "rms_mps", "rms_unshifted_mps", "pairs", "interval_s", "at_scan_edge"}``:
+    the least-squares lag of ``v_logged(t_i) = v(t_i - lag)`` with ``v(t_i)`` the central position
+    difference and the acceleration from the neighbours' logged velocities (horizontal), the RMS
+    horizontal misfit between the position-difference velocity at each interval's midpoint and the
+    logged velocity interpolated at ``midpoint + lag``, the same at lag 0, and whether the lag exceeds
+    one median interval (then it is not a latency this model describes).
+    """
+    if len(gnss) < LAG_MIN_PAIRS + 2 or not set(GNSS_VEL_COLUMNS) <= set(gnss.columns):
+        return None
+    t = gnss.index.to_numpy(float)
+    vel = gnss[list(GNSS_VEL_COLUMNS[:2])].to_numpy(float)
+    ne = _local_ne(gnss)
+    ok = np.isfinite(vel).all(axis=1) & np.isfinite(ne).all(axis=1)
+    dt = np.diff(t)
+    step = float(np.median(dt))
+    good = (dt > 0) & (dt <= 1.5 * step)
+    # triples i-1, i, i+1 over regular intervals: the central position difference is the velocity at t_i
+    # (no interpolation), the logged velocity there is v(t_i - lag) ~ v(t_i) - lag a(t_i), and a(t_i) comes
+    # from the logged velocities of the neighbours (their noise independent of both sides)
+    tri = good[1:] & good[:-1] & ok[2:] & ok[1:-1] & ok[:-2]
+    if tri.sum() < LAG_MIN_PAIRS:
+        return None
+    span = (t[2:] - t[:-2])[tri][:, None]
+    v_c = (ne[2:] - ne[:-2])[tri] / span
+    a_c = (vel[2:] - vel[:-2])[tri] / span
+    y = v_c - vel[1:-1][tri]
+    den = float(np.sum(a_c * a_c))
+    if not den > 0:
+        return None
+    lag = float(np.sum(y * a_c) / den)
+    pair = good & ok[1:] & ok[:-1]
+    v_pos = (np.diff(ne, axis=0) / np.where(good, dt, np.inf)[:, None])[pair]
+    t_mid = (0.5 * (t[1:] + t[:-1]))[pair]
+    tv, vv = t[ok], vel[ok]
+
+    def rms(shift: float) -> float:
+        v = np.column_stack([np.interp(t_mid + shift, tv, vv[:, k]) for k in range(2)])
+        return float(np.sqrt(np.mean(np.sum((v_pos - v) ** 2, axis=1))))
+
+    return {"lag_s": lag, "rms_mps": rms(lag), "rms_unshifted_mps": rms(0.0), "pairs": int(tri.sum()),
+            "interval_s": step, "at_scan_edge": bool(abs(lag) > step)}
+
+
+def position_jumps(gnss: pd.DataFrame, *, reject_prob: float = JUMP_PROB) -> np.ndarray:
+    """Times [s] of the fixes whose horizontal step from the previous fix disagrees with the logged
+    velocities (trapezoid over the interval) beyond the ``reject_prob`` quantile of chi-square(2) under
+    the stated sigmas: a jump of the solution itself (an RTK ambiguity fixed anew, a float/fixed
+    change), which no filter should follow silently.  Intervals over 1.5 x the median, rows without a
+    velocity or sigmas: not tested.  Independent of any filter: the GNSS table alone.
+    """
+    if len(gnss) < 3 or not set(GNSS_VEL_COLUMNS) <= set(gnss.columns):
+        return np.zeros(0)
+    t = gnss.index.to_numpy(float)
+    ne = _local_ne(gnss)
+    vel = gnss[list(GNSS_VEL_COLUMNS[:2])].to_numpy(float)
+    sd_p = gnss[list(GNSS_POS_SD_COLUMNS[:2])].to_numpy(float)
+    sd_v = gnss[list(GNSS_VEL_SD_COLUMNS[:2])].to_numpy(float)
+    dt = np.diff(t)
+    step = float(np.median(dt))
+    d = np.diff(ne, axis=0) - 0.5 * (vel[1:] + vel[:-1]) * dt[:, None]
+    var = sd_p[1:] ** 2 + sd_p[:-1] ** 2 + (0.5 * dt[:, None]) ** 2 * (sd_v[1:] ** 2 + sd_v[:-1] ** 2)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        nis = np.sum(d ** 2 / var, axis=1)
+    tested = (dt > 0) & (dt <= 1.5 * step) & np.isfinite(nis)
+    return t[1:][tested & (nis > -2.0 * np.log1p(-reject_prob))]  # chi-square(2): P(> x) = exp(-x / 2)
+
+
+def align_velocity(gnss: pd.DataFrame, *, path=None, what: str = "GNSS") -> tuple[pd.DataFrame, list[dict]]:
+    """Resample a lagging velocity at the position epochs (step 4 of the module docstring)."""
+    found = velocity_lag(gnss)
+    if found is None or found["at_scan_edge"] or abs(found["lag_s"]) < LAG_MIN_S \
+            or found["rms_unshifted_mps"] < LAG_MIN_RMS_RATIO * found["rms_mps"]:
+        return gnss, []
+    lag = found["lag_s"]
+    t = gnss.index.to_numpy(float)
+    out = gnss.copy()
+    out.attrs = dict(gnss.attrs)
+    cols = [c for c in list(GNSS_VEL_COLUMNS) + list(GNSS_VEL_SD_COLUMNS) if c in out.columns]
+    values = gnss[cols].to_numpy(float)
+    ok = np.isfinite(values).all(axis=1)
+    t_new = t + lag
+    t_ok = t[ok]
+    # between two logged velocities at most 1.5 intervals apart (a gap is not bridged, nothing extrapolated)
+    j = np.clip(np.searchsorted(t_ok, t_new, side="right"), 1, len(t_ok) - 1)
+    inside = (t_new >= t_ok[0]) & (t_new <= t_ok[-1]) & (t_ok[j] - t_ok[j - 1] <= 1.5 * found["interval_s"])
+    new = np.full_like(values, np.nan)
+    for k in range(len(cols)):
+        new[inside, k] = np.interp(t_new[inside], t_ok, values[ok, k])
+    out[cols] = new
+    lost = int((ok & ~np.isfinite(new).all(axis=1)).sum())
+    msg = (f"{what} velocity lags its positions by {lag:.3f} s (the position differences of {found['pairs']} "
+           f"consecutive fixes fit it with an RMS of {found['rms_mps']:.3f} m/s shifted, "
+           f"{found['rms_unshifted_mps']:.3f} m/s as logged); velocity resampled at the position epochs "
+           f"(v(t) = v_logged(t + {lag:.3f} s)), {lost} rows without a later epoch lose their velocity")
+    _warn(path, msg)
+    return out, [repair("gnss_velocity_lag", msg, int(ok.sum()))]
+
+
 def repair_gnss(gnss: pd.DataFrame, *, path=None, what: str = "GNSS",
                 hold: bool = True) -> tuple[pd.DataFrame, list[dict]]:
-    """Apply the three repairs of the module docstring; returns the new table and the repair records.
+    """Apply the four repairs of the module docstring; returns the new table and the repair records.
 
     Parameters
     ----------
@@ -218,6 +349,9 @@ def repair_gnss(gnss: pd.DataFrame, *, path=None, what: str = "GNSS",
     repairs += found
     if hold and len(gnss):
         gnss, found = reduce_sample_and_hold(gnss, path=path, what=what)
+        repairs += found
+    if len(gnss):
+        gnss, found = align_velocity(gnss, path=path, what=what)
         repairs += found
     if len(gnss):
         gnss, found = fill_default_sigmas(gnss, path=path, what=what)
@@ -252,5 +386,5 @@ def velocity_from_speed_course(speed_mps: np.ndarray, course_rad: np.ndarray,
 
 
 __all__ = ["GNSS_SIGMA_DEFAULTS", "SPEED_COURSE_VEL_D_SD_MPS", "SPEED_UNITS", "repair_gnss", "drop_no_fix",
-           "reduce_sample_and_hold", "fill_default_sigmas", "velocity_from_speed_course", "hold_runs",
+           "reduce_sample_and_hold", "fill_default_sigmas", "velocity_lag", "align_velocity", "position_jumps", "velocity_from_speed_course", "hold_runs",
            "is_sample_and_hold", "repair"]
