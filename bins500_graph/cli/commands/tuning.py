@@ -36,7 +36,7 @@ from scipy.stats import chi2
 
 from bins500_graph.base.errors import Bins500Error
 from bins500_graph.filter.forward import run_forward
-from bins500_graph.io.importers.gnss import position_jumps
+from bins500_graph.io.importers.gnss import align_velocity, position_jumps
 from bins500_graph.identify.tune import TUNE_CHOICES, auto_tune
 from bins500_graph.prefilter.stage import clean_imu
 
@@ -165,6 +165,11 @@ def apply_tune(rec, cfg: Mapping[str, Any], calibration=None) -> tuple[dict[str,
     tuned, block = auto_tune(rec, clean_imu(rec, calibration, cfg), cfg)
     if block["status"] != "tuned" or rec.gnss is None or not len(rec.gnss):
         return tuned, block
+    lagging = align_velocity(rec.gnss, quiet=True)[1]
+    if lagging:  # a recording imported before the velocity-lag repair: said, not silently changed
+        msg = lagging[0]["message"].split(";")[0]
+        block["reasons"].append(f"{msg}: not repaired in this recording; import it again (docs/importers.md)")
+        log.warning("--tune auto: %s: not repaired in this recording; import it again (docs/importers.md)", msg)
     s, passes = motion_noise_scale(rec, tuned, calibration)
     chosen = next(p for p in passes if p["scale"] == s)
     for p in passes:

@@ -277,10 +277,13 @@ def position_jumps(gnss: pd.DataFrame, *, reject_prob: float = JUMP_PROB) -> np.
     velocities (trapezoid over the interval) beyond the ``reject_prob`` quantile of chi-square(2) under
     the stated sigmas: a jump of the solution itself (an RTK ambiguity fixed anew, a float/fixed
     change), which no filter should follow silently.  Intervals over 1.5 x the median, rows without a
-    velocity or sigmas: not tested.  Independent of any filter: the GNSS table alone.
+    velocity or sigmas: not tested.  Independent of any filter: the GNSS table alone.  A velocity that
+    lags its positions (a recording imported before step 4) is aligned first, in memory, so that its
+    lag is not taken for jumps.
     """
     if len(gnss) < 3 or not set(GNSS_VEL_COLUMNS) <= set(gnss.columns):
         return np.zeros(0)
+    gnss = align_velocity(gnss, quiet=True)[0]
     t = gnss.index.to_numpy(float)
     ne = _local_ne(gnss)
     vel = gnss[list(GNSS_VEL_COLUMNS[:2])].to_numpy(float)
@@ -296,8 +299,10 @@ def position_jumps(gnss: pd.DataFrame, *, reject_prob: float = JUMP_PROB) -> np.
     return t[1:][tested & (nis > -2.0 * np.log1p(-reject_prob))]  # chi-square(2): P(> x) = exp(-x / 2)
 
 
-def align_velocity(gnss: pd.DataFrame, *, path=None, what: str = "GNSS") -> tuple[pd.DataFrame, list[dict]]:
-    """Resample a lagging velocity at the position epochs (step 4 of the module docstring)."""
+def align_velocity(gnss: pd.DataFrame, *, path=None, what: str = "GNSS",
+                   quiet: bool = False) -> tuple[pd.DataFrame, list[dict]]:
+    """Resample a lagging velocity at the position epochs (step 4 of the module docstring); ``quiet``:
+    without the warning."""
     found = velocity_lag(gnss)
     if found is None or found["at_scan_edge"] or abs(found["lag_s"]) < LAG_MIN_S \
             or found["rms_unshifted_mps"] < LAG_MIN_RMS_RATIO * found["rms_mps"]:
@@ -323,7 +328,8 @@ def align_velocity(gnss: pd.DataFrame, *, path=None, what: str = "GNSS") -> tupl
            f"consecutive fixes fit it with an RMS of {found['rms_mps']:.3f} m/s shifted, "
            f"{found['rms_unshifted_mps']:.3f} m/s as logged); velocity resampled at the position epochs "
            f"(v(t) = v_logged(t + {lag:.3f} s)), {lost} rows without a later epoch lose their velocity")
-    _warn(path, msg)
+    if not quiet:
+        _warn(path, msg)
     return out, [repair("gnss_velocity_lag", msg, int(ok.sum()))]
 
 
