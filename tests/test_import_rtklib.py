@@ -134,7 +134,7 @@ def test_installation_file_of_the_drive():
     expected_R = rpy_to_R(0.0, -6.79 * DEG_TO_RAD, 5.35 * DEG_TO_RAD) @ rpy_to_R(np.pi, 0.0, np.pi)
     np.testing.assert_allclose(inst.R_vb, expected_R, atol=1e-15)
     np.testing.assert_allclose(inst.lever_imu_to_ant_b, expected_R.T @ np.array([0.0, -0.05, 0.0]), atol=1e-15)
-    assert inst.imu_time_offset_s == -0.125
+    assert inst.imu_time_offset_s == -0.245  # measured, see the file and test_real_drive_imu_time_fits_the_course
     assert inst.height.reference == "msl" and inst.height.geoid_undulation_m == -17.0
     assert inst.vehicle == "land" and inst.meta().vehicle == "land"  # a car
     # the README's static specific force in IMU axes rotates to nearly straight up in the vehicle
@@ -171,15 +171,30 @@ def test_real_drive_acceptance(tmp_path):
     assert abs(timing["clock_drift_ppm"]) < 100 and timing["clock_residual_rms_ms"] < 8.0
     # the .pos velocity lags its own positions (measured 0.128 s, misfit 0.143 -> 0.045 m/s): resampled at
     # the position epochs; after that the GNSS table shows one jump of the solution itself, the 17 cm step
-    # where the RTK solution returns from 8 float epochs to fixed (41.13 s, docs/real-data.md)
+    # where the RTK solution returns from 8 float epochs to fixed (docs/real-data.md)
     from bins500_graph.io.importers.gnss import position_jumps, velocity_lag
 
     lag = [r for r in rec.meta.source["repairs"] if r["kind"] == "gnss_velocity_lag"]
     assert len(lag) == 1 and "lags its positions by 0.12" in lag[0]["message"]
     assert abs(velocity_lag(rec.gnss)["lag_s"]) < 0.01
     jumps = position_jumps(rec.gnss)
-    assert len(jumps) == 1 and jumps[0] == pytest.approx(41.13, abs=0.01)
+    fix = rec.gnss["fix"].to_numpy()
+    back = np.flatnonzero((fix[1:] == FIX_RTK_FIXED) & (fix[:-1] != FIX_RTK_FIXED))[0] + 1
+    assert len(jumps) == 1 and jumps[0] == rec.gnss.index[back]  # the first fixed epoch after the float run
     assert [hashlib.sha256(p.read_bytes()).hexdigest() for p in (imu, tag, pos)] == before
+
+
+def test_real_drive_imu_time_fits_the_course():
+    """With the installation's time offset (-0.245 s) and the velocity-lag repair, the IMU yaw rate fits the
+    GNSS course rate at no shift in every 60 s window; with the publisher's -0.125 s it is 0.12 s late."""
+    from bins500_graph.io.importers.timing import course_rate_offset
+
+    imu, tag, pos = _drive_files()
+    fit = course_rate_offset(import_rtklib(imu, tag, pos, installation=DRIVE_INSTALLATION))
+    assert len(fit["windows"]) >= 8 and abs(fit["shift_s"]) < 0.01  # measured +0.002 s
+    assert all(abs(w["shift_s"]) < 0.03 for w in fit["windows"])  # measured within 0.021 s
+    late = course_rate_offset(import_rtklib(imu, tag, pos, installation=DRIVE_INSTALLATION, time_offset_s=-0.125))
+    assert late["shift_s"] == pytest.approx(0.12, abs=0.015)  # measured 0.122 s
 
 
 def test_real_drive_mounting_order():

@@ -19,8 +19,13 @@ lever_arms_m:
   imu: [0.0, 0.0, -0.65]
   gnss_antenna: [0.0, -0.05, -0.65]
 time:
-  # the publisher's logging delay, added to the IMU time stamps (--time-offset overrides)
-  imu_time_offset_s: -0.125
+  # added to the IMU time stamps (--time-offset overrides).  The publisher gives -0.125 s (logging delay);
+  # that fits the .pos velocity, which lags its own positions by 0.128 s (the importer now resamples the
+  # velocity at the position epochs, docs/importers.md).  Against the positions the IMU needs 0.12 s more:
+  # measured on this drive with bins500_graph.io.importers.timing.course_rate_offset (IMU yaw rate against
+  # the GNSS course rate, 60 s windows: +0.122 s median with -0.125, +0.002 s with -0.245, every window
+  # within 0.021 s); the forward 15 s outage metric 4.41 -> 3.76 m (docs/real-data.md, section 1)
+  imu_time_offset_s: -0.245
 height:
   # the .pos heights are above mean sea level; h_ellipsoid = H_msl + N
   reference: msl
