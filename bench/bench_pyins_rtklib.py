@@ -4,6 +4,12 @@ without the non-holonomic constraint (issue 16 item 7).
 Usage::
 
     .venv/bin/python bench/bench_pyins_rtklib.py [--data /work/shared/data/rtklib-drive-0708] [--shifts 1]
+        [--recording REC.mcap] [--duration S] [--config bench/rtklib_filter.yaml]
+
+``--recording``: an imported recording of the drive (default ``bench/out/land_rtklib.mcap``, imported by
+``bench_land_rtklib.py`` when missing; import it again after an importer change: the velocity-lag repair and
+the installation's time offset).  ``--duration``: only the first S seconds (a reduced-size check; pyins is a
+Python loop).  ``--config``: the noise both filters are told (default the tuned one).
 
 Both filters navigate on our prefiltered increments of the drive (``bench/rtklib_filter.yaml``), start at our
 forward filter's navigation start (after its in-motion alignment) from our state and sigmas there, and get
@@ -92,13 +98,17 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", default="/work/shared/data/rtklib-drive-0708")
     ap.add_argument("--shifts", type=int, default=1, help="how many of the three shifted patterns")
+    ap.add_argument("--recording", default=None, help="imported recording (default bench/out/land_rtklib.mcap)")
+    ap.add_argument("--duration", type=float, default=None, help="only the first S seconds (reduced size)")
+    ap.add_argument("--config", default=str(CONFIG), help="filter configuration both are told")
+    ap.add_argument("--tag", default="", help="suffix of the output files")
     args = ap.parse_args(argv)
     try:
         from pyins import filters, inertial_sensor, measurements, strapdown
     except ImportError:
         print("skip: pyins (python-ins) not installed")
         return 0
-    rec_path = OUT / "land_rtklib.mcap"
+    rec_path = Path(args.recording) if args.recording else OUT / "land_rtklib.mcap"
     if not rec_path.exists():
         import bench_land_rtklib  # noqa: E402
 
@@ -113,7 +123,12 @@ def main(argv=None) -> int:
     from bins500_graph.prefilter.stage import clean_imu
 
     rec = read_recording(rec_path)
-    base = yaml.safe_load(CONFIG.read_text())
+    if args.duration:
+        import dataclasses
+
+        t_cut = float(rec.imu.index[0]) + args.duration
+        rec = dataclasses.replace(rec, imu=rec.imu[rec.imu.index < t_cut], gnss=rec.gnss[rec.gnss.index < t_cut])
+    base = yaml.safe_load(Path(args.config).read_text())
     cfg = {"off": json.loads(json.dumps(base)), "on": json.loads(json.dumps(base))}
     cfg["off"]["filter"]["nhc"] = {"enabled": False}
     cfg["on"]["filter"]["nhc"] = {"enabled": "auto"}
@@ -203,16 +218,19 @@ def main(argv=None) -> int:
               "t_nav_start_s": t0, "windows": all_windows, "maxima_m": maxima, "rms_m": rms, "wall_s": wall,
               "init_sd": init_sd, "gnss_sd": {"pos": gnss_sd["pos"].tolist(), "vel": gnss_sd["vel"]}}
     OUT.mkdir(exist_ok=True)
-    atomic_write_text(OUT / "pyins_rtklib.json", json.dumps(result, indent=2, default=str))
+    result.update({"recording": str(rec_path), "duration_s": args.duration, "config": args.config})
+    atomic_write_text(OUT / f"pyins_rtklib{args.tag}.json", json.dumps(result, indent=2, default=str))
+    cmd = " ".join(["--shifts", str(args.shifts)] + (["--duration", f"{args.duration:g}"] if args.duration else [])
+                   + (["--config", args.config] if args.config != str(CONFIG) else []))
     lines = ["## pyins beside ours on the real rtklib drive, with and without the non-holonomic constraint", "",
-             f"`.venv/bin/python bench/bench_pyins_rtklib.py --shifts {args.shifts}` ({result['date']}); "
+             f"`.venv/bin/python bench/bench_pyins_rtklib.py {cmd}` ({result['date']}); "
              f"{len(all_windows)} outages of 15 s every 60 s from our navigation start {t0:.1f} s; both filters on our "
-             "prefiltered increments, started from our state there, told bench/rtklib_filter.yaml (tuned noise).", "",
+             f"prefiltered increments, started from our state there, told {args.config}.", "",
              "| filter | NHC | RMS of max horizontal error [m] | wall [s] |", "| --- | --- | --- | --- |"]
     for k in maxima:
         who, sw = k.split()
         lines.append(f"| {who} | {sw} | {rms[k]:.2f} | {wall[k]:.0f} |")
-    atomic_write_text(OUT / "pyins_rtklib.md", "\n".join(lines) + "\n")
+    atomic_write_text(OUT / f"pyins_rtklib{args.tag}.md", "\n".join(lines) + "\n")
     print("\n".join(lines))
     return 0
 
