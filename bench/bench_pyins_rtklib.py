@@ -78,7 +78,10 @@ def nhc_measurement(times, R_vb):
 
     class VehicleNhc(Measurement):
         def __init__(self):
-            super().__init__(pd.DataFrame(index=pd.Index(np.asarray(times, float))))
+            # the two constrained vehicle axes (pyins names its innovation table's columns after the data's)
+            t = np.asarray(times, float)
+            super().__init__(pd.DataFrame({"VY_vehicle": np.zeros(len(t)), "VZ_vehicle": np.zeros(len(t))},
+                                          index=pd.Index(t)))
             self.R = NHC_SD_MPS ** 2 * np.eye(2)
 
         def compute_matrices(self, time, pva, error_model):
