@@ -187,7 +187,7 @@ def main(argv=None) -> int:
         pos = pd.DataFrame({"lat": np.degrees(g["lat"].to_numpy()), "lon": np.degrees(g["lon"].to_numpy()),
                             "alt": g["h"].to_numpy()}, index=t_inc[k])
         vel = pd.DataFrame({"VN": g["vel_n"].to_numpy(), "VE": g["vel_e"].to_numpy(), "VD": g["vel_d"].to_numpy()},
-                           index=t_inc[k])
+                           index=t_inc[k]).dropna()  # a fix without a velocity (the last one after the lag repair)
         meas = [measurements.Position(pos, gnss_sd["pos"], imu_to_antenna_b=lever),
                 measurements.NedVelocity(vel, gnss_sd["vel"], imu_to_antenna_b=lever)]
         if nhc:
