@@ -282,9 +282,11 @@ def test_a_lagging_velocity_is_measured_from_the_positions_and_resampled():
     g, kin = _manoeuvring_fixes(lag_s=0.13)
     found = velocity_lag(g)
     assert found["lag_s"] == pytest.approx(0.13, abs=0.01)
-    assert found["rms_unshifted_mps"] > 1.5 * found["rms_mps"]  # 1.65: 0.08 m/s of position-difference noise in both
+    # measured 1.65: 0.08 m/s of position-difference noise in both
+    assert found["rms_unshifted_mps"] > 1.5 * found["rms_mps"]
     out, repairs = align_velocity(g, path="x.pos")
-    assert [r["kind"] for r in repairs] == ["gnss_velocity_lag"] and "lags its positions by 0.1" in repairs[0]["message"]
+    assert [r["kind"] for r in repairs] == ["gnss_velocity_lag"]
+    assert "lags its positions by 0.1" in repairs[0]["message"]
     t = g.index.to_numpy()
     _, _, vn, ve = kin(t)
     ok = np.isfinite(out["vel_n"].to_numpy())

@@ -93,7 +93,8 @@ def classify_rejections(result, jumps: np.ndarray) -> dict[str, Any]:
     ev_jump = _after(np.array([e["t_from_s"] for e in events], float), jumps, 0.5)
     return {"gnss_updates": len(gnss), "gnss_rejected": len(rej),
             "rejected_after_gnss_jump": int(by_jump.sum()), "rejected_filter_inconsistent": int((~by_jump).sum()),
-            "rejected_filter_inconsistent_t_s": [round(float(t), 3) for t in rej["t_s"].to_numpy(float)[~by_jump][:20]],
+            "rejected_filter_inconsistent_t_s": [round(float(t), 3)
+                                                 for t in rej["t_s"].to_numpy(float)[~by_jump][:20]],
             "gnss_jumps_t_s": [round(float(t), 3) for t in jumps[:20]],
             "reinit": len(events), "reinit_after_gnss_jump": int(ev_jump.sum()),
             "window_s": JUMP_WINDOW_S}
@@ -104,8 +105,9 @@ def _pass(rec, cfg, calibration, s: float, jumps: np.ndarray) -> dict[str, Any]:
     res = run_forward(rec, _scaled(cfg, s), calibration)
     r = median_nis_ratio(res)
     c = classify_rejections(res, jumps)
-    out = {"scale": s, "median_nis_ratio": r, "reinit": c["reinit"], "reinit_after_gnss_jump": c["reinit_after_gnss_jump"],
-           "gnss_rejected": c["gnss_rejected"], "gnss_updates": c["gnss_updates"], "rejections": c}
+    out = {"scale": s, "median_nis_ratio": r, "reinit": c["reinit"],
+           "reinit_after_gnss_jump": c["reinit_after_gnss_jump"], "gnss_rejected": c["gnss_rejected"],
+           "gnss_updates": c["gnss_updates"], "rejections": c}
     log.info("--tune auto: noise x%g: median NIS / chi2 median %.3g, %d re-initialisations (%d after a jump of the "
              "GNSS solution), %d of %d GNSS updates rejected", s, r, out["reinit"], out["reinit_after_gnss_jump"],
              out["gnss_rejected"], out["gnss_updates"])

@@ -392,5 +392,5 @@ def velocity_from_speed_course(speed_mps: np.ndarray, course_rad: np.ndarray,
 
 
 __all__ = ["GNSS_SIGMA_DEFAULTS", "SPEED_COURSE_VEL_D_SD_MPS", "SPEED_UNITS", "repair_gnss", "drop_no_fix",
-           "reduce_sample_and_hold", "fill_default_sigmas", "velocity_lag", "align_velocity", "position_jumps", "velocity_from_speed_course", "hold_runs",
-           "is_sample_and_hold", "repair"]
+           "reduce_sample_and_hold", "fill_default_sigmas", "velocity_lag", "align_velocity", "position_jumps",
+           "velocity_from_speed_course", "hold_runs", "is_sample_and_hold", "repair"]
