@@ -186,7 +186,9 @@ def test_real_drive_acceptance(tmp_path):
 
 def test_real_drive_imu_time_fits_the_course():
     """With the installation's time offset (-0.245 s) and the velocity-lag repair, the IMU yaw rate fits the
-    GNSS course rate at no shift in every 60 s window; with the publisher's -0.125 s it is 0.12 s late."""
+    GNSS course rate at no shift in every 60 s window; with the publisher's -0.125 s it is 0.12 s late (the
+    check includes the antenna's kinematic lead, tests/test_import_timing.py: the one-to-one move is what the
+    offset changes)."""
     from bins500_graph.io.importers.timing import course_rate_offset
 
     imu, tag, pos = _drive_files()

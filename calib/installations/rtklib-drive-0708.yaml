@@ -24,7 +24,10 @@ time:
   # velocity at the position epochs, docs/importers.md).  Against the positions the IMU needs 0.12 s more:
   # measured on this drive with bins500_graph.io.importers.timing.course_rate_offset (IMU yaw rate against
   # the GNSS course rate, 60 s windows: +0.122 s median with -0.125, +0.002 s with -0.245, every window
-  # within 0.021 s); the forward 15 s outage metric 4.41 -> 3.76 m (docs/real-data.md, section 1)
+  # within 0.021 s; that method also sees the antenna's kinematic lead d / v ahead of the rear axle, so it
+  # is a check, not the proof); independently the forward filter's own clock diagnostic moves from about
+  # -100 ms to -25 ms and the forward 15 s outage metric from 4.41 to 3.76 m (tuned noise; -0.275 s: 3.72 m,
+  # -0.185 s: 3.98 m); uncertain by about 30 ms (docs/real-data.md, section 1)
   imu_time_offset_s: -0.245
 height:
   # the .pos heights are above mean sea level; h_ellipsoid = H_msl + N

@@ -9,6 +9,12 @@ change of the GNSS course over the same interval (speed above ``min_speed_mps``)
 IMU time that fits best in each window (grid, then a parabola).  Used as a check by the tests and
 ``docs/real-data.md``; the importer does not change the time tags with it (the installation's
 ``imu_time_offset_s`` does, where it is measured so).
+
+Not only the clocks: the course of an antenna a distance ``d`` ahead of the vehicle's non-sliding point (a
+car's rear axle) leads the yaw by about ``d / v`` in a turn (its lateral velocity ``omega d``); on a simulated
+car with the antenna 0.5 m ahead of the IMU that reads as +0.17 s with no clock error
+(``tests/test_import_timing.py``).  A shift measured this way is a clock offset plus that lead: a change of
+the IMU time tags moves it one to one, its absolute value needs the lead known or small.
 """
 
 from __future__ import annotations
@@ -19,11 +25,12 @@ import numpy as np
 SCAN_S, STEP_S, WINDOW_S = 0.4, 0.005, 60.0
 
 
-def course_rate_offset(rec, *, min_speed_mps: float = 3.0, window_s: float = WINDOW_S) -> dict:
+def course_rate_offset(rec, *, min_speed_mps: float = 3.0, window_s: float = WINDOW_S,
+                       min_intervals: int = 40) -> dict:
     """``{"shift_s", "windows": [{"t_start_s", "shift_s", "n"}]}``: the shift ``d`` of the IMU time tags
     (IMU time = GNSS time + ``d`` for the same motion: a positive ``d`` means the IMU is stamped late) that
-    best fits the IMU yaw rate to the GNSS course rate, the median over the windows with at least 40
-    intervals of motion.  Needs GNSS velocity."""
+    best fits the IMU yaw rate to the GNSS course rate, the median over the windows with at least
+    ``min_intervals`` GNSS intervals of motion.  Needs GNSS velocity."""
     imu = rec.imu
     t = imu.index.to_numpy(float)
     dt = imu["dt"].to_numpy(float)
@@ -44,7 +51,7 @@ def course_rate_offset(rec, *, min_speed_mps: float = 3.0, window_s: float = WIN
     windows = []
     for a in np.arange(tg[0], tg[-1], window_s):
         m = moving & (tm >= a) & (tm < a + window_s)
-        if m.sum() < 40:
+        if m.sum() < min_intervals:
             continue
         cost = np.mean((imu_rate[:, m] - rate[m]) ** 2, axis=1)
         i = int(np.argmin(cost))
