@@ -19,8 +19,16 @@ lever_arms_m:
   imu: [0.0, 0.0, -0.65]
   gnss_antenna: [0.0, -0.05, -0.65]
 time:
-  # the publisher's logging delay, added to the IMU time stamps (--time-offset overrides)
-  imu_time_offset_s: -0.125
+  # added to the IMU time stamps (--time-offset overrides).  The publisher gives -0.125 s (logging delay);
+  # that fits the .pos velocity, which lags its own positions by 0.128 s (the importer now resamples the
+  # velocity at the position epochs, docs/importers.md).  Against the positions the IMU needs 0.12 s more:
+  # measured on this drive with bins500_graph.io.importers.timing.course_rate_offset (IMU yaw rate against
+  # the GNSS course rate, 60 s windows: +0.122 s median with -0.125, +0.002 s with -0.245, every window
+  # within 0.021 s; that method also sees the antenna's kinematic lead d / v ahead of the rear axle, so it
+  # is a check, not the proof); independently the forward filter's own clock diagnostic moves from about
+  # -100 ms to -25 ms and the forward 15 s outage metric from 4.41 to 3.76 m (tuned noise; -0.275 s: 3.72 m,
+  # -0.185 s: 3.98 m); uncertain by about 30 ms (docs/real-data.md, section 1)
+  imu_time_offset_s: -0.245
 height:
   # the .pos heights are above mean sea level; h_ellipsoid = H_msl + N
   reference: msl
