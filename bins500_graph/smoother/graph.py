@@ -148,11 +148,29 @@ def _imu_arrays(imu: pd.DataFrame):
     return t, dt, dth, dv
 
 
+#: a regular keyframe closer than this fraction of the interval to a GNSS-epoch keyframe is left out
+MIN_KEYFRAME_GAP = 0.25
+
+
 def _keyframe_indices(boundaries: np.ndarray, interval: float, extra_t: np.ndarray) -> np.ndarray:
-    """Boundary indices of the keyframes: regular spacing plus ``extra_t``, snapped, unique."""
+    """Boundary indices of the keyframes: regular spacing plus ``extra_t``, snapped, unique.
+
+    A regular keyframe within ``MIN_KEYFRAME_GAP * interval`` of one of ``extra_t`` (the GNSS epochs) is left
+    out, the first one excepted: an IMU factor over a few milliseconds has a covariance so small that any
+    inconsistency of the initial values makes its error enormous and the system ill-conditioned (the rtklib
+    drive imported with its measured IMU time offset had 4 Hz fixes 10 ms from the 0.2 s grid: an initial error
+    of 5e14 from one 10 ms factor, LM stuck at 9 times the minimum, marginals not positive definite)."""
     t0, t1 = boundaries[0], boundaries[-1]
     n_reg = int(np.floor((t1 - t0) / interval + 1e-9)) if interval > 0 else 0
-    want = np.concatenate([t0 + interval * np.arange(n_reg + 1), extra_t, [t1]])
+    regular = t0 + interval * np.arange(n_reg + 1)
+    if len(extra_t) and len(regular) > 1:
+        e = np.sort(np.asarray(extra_t, float))
+        j = np.clip(np.searchsorted(e, regular), 1, max(len(e) - 1, 1))
+        gap = np.minimum(np.abs(regular - e[j - 1]), np.abs(regular - e[np.minimum(j, len(e) - 1)]))
+        keep = gap >= MIN_KEYFRAME_GAP * interval
+        keep[0] = True
+        regular = regular[keep]
+    want = np.concatenate([regular, extra_t, [t1]])
     want = want[(want >= t0) & (want <= t1)]
     idx = np.searchsorted(boundaries, want)
     idx = np.clip(idx, 1, len(boundaries) - 1)
