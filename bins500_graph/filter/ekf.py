@@ -118,8 +118,10 @@ class RobustUpdater:
         m = z.shape[0]
         S0 = H @ P @ H.T + R  # nominal innovation covariance (before any inflation)
         S_diag = np.diag(S0).copy()
-        sign, ln_det = np.linalg.slogdet(S0)
-        ln_det = float(ln_det) if sign > 0 else float("nan")
+        ln_det = float("nan")
+        if np.all(np.isfinite(S0)):  # (a non-finite S0 is rejected below; slogdet would only warn)
+            sign, ln_det = np.linalg.slogdet(S0)
+            ln_det = float(ln_det) if sign > 0 else float("nan")
         if not (np.all(np.isfinite(z)) and np.all(np.isfinite(H)) and np.all(np.isfinite(R))):
             return UpdateOutcome(float("nan"), m, "rejected", 1.0, None, None, S_diag, ln_det)
         PHt = P @ H.T
