@@ -31,8 +31,19 @@ def _huge_kb(keep_numpy: bool) -> int:
     return int(out.stdout.strip())
 
 
+def _thp_mode() -> str:
+    """The kernel's transparent-huge-page mode (``always``, ``madvise``, ``never``; empty where unknown)."""
+    try:
+        text = Path("/sys/kernel/mm/transparent_hugepage/enabled").read_text()
+    except OSError:
+        return ""
+    return text.split("[", 1)[1].split("]", 1)[0] if "[" in text else ""
+
+
 @pytest.mark.skipif(not Path("/proc/self/smaps_rollup").exists(), reason="needs Linux /proc")
 def test_large_arrays_get_no_huge_pages():
+    if _thp_mode() != "madvise":
+        pytest.skip(f"THP mode {_thp_mode() or 'unknown'!r}: only under 'madvise' does numpy's advice decide")
     control = _huge_kb(keep_numpy=True)
     if control == 0:
         pytest.skip("the kernel gives no transparent huge pages here even with numpy's advice")
