@@ -140,11 +140,10 @@ def test_chain_system_not_positive_definite_is_regularised_and_listed():
     assert ChainArrowSystem(None, N, 0, jacobian=sp.csr_matrix(J_ok)).marginals(regularise=True).regularised == {}
 
 
-def test_smoother_on_a_singular_system_is_finite_and_flagged(drive_factory):
-    """No GNSS, no standstill factors and gauge priors of 1e12 m: the position's only information is a
-    prior 24 orders of magnitude below the IMU chain's, and the recursion's pivot at the last keyframe
-    rounds to zero (before: "information matrix is not positive definite at keyframe 200", no result)."""
-    gtsam = pytest.importorskip("gtsam")  # noqa: F841
+def _singular_smoothing(drive_factory):
+    """``(rec, smoothed)``: a 200 s straight drive smoothed from truth without GNSS, standstill factors or
+    known position, its gauge priors 1e12 m: an information matrix singular to rounding."""
+    pytest.importorskip("gtsam")
     from bins500_graph.calibration.file import calibration_from_dict
     from bins500_graph.prefilter.stage import clean_imu
     from bins500_graph.smoother import smooth
@@ -154,7 +153,14 @@ def test_smoother_on_a_singular_system_is_finite_and_flagged(drive_factory):
     cfg = {"calibration_states": "none", "gnss": {"use_position": False, "use_velocity": False},
            "alignment": {"zero_velocity": False, "zero_rotation": False, "known_position": False},
            "prior": {"initial_pos_sd_m": 1e12, "initial_vel_sd_mps": 1e12, "initial_att_sd_deg": 1e6}}
-    res = smooth(rec, clean_imu(rec, fac, None), rec.truth, cfg, fac)
+    return rec, smooth(rec, clean_imu(rec, fac, None), rec.truth, cfg, fac)
+
+
+def test_smoother_on_a_singular_system_is_finite_and_flagged(drive_factory):
+    """No GNSS, no standstill factors and gauge priors of 1e12 m: the position's only information is a
+    prior 24 orders of magnitude below the IMU chain's, and the recursion's pivot at the last keyframe
+    rounds to zero (before: "information matrix is not positive definite at keyframe 200", no result)."""
+    rec, res = _singular_smoothing(drive_factory)
     assert res.info["solver"]["ok"] and res.info["solver"]["regularised"]
     assert np.all(np.isfinite(res.trajectory.to_numpy()))
     flags = res.flags[(res.flags["source"] == "smoother") & (res.flags["kind"] == "covariance_regularised")]
@@ -174,18 +180,11 @@ def test_smoother_keeps_its_solution_when_no_prior_mends_the_covariance(drive_fa
     the scaled system): the smoothed solution is kept with NaN sigmas and a ``covariance_failed`` flag
     instead of the run failing."""
     pytest.importorskip("gtsam")
-    from bins500_graph.calibration.file import calibration_from_dict
     from bins500_graph.evaluation.metrics import navigation_errors
-    from bins500_graph.prefilter.stage import clean_imu
-    from bins500_graph.smoother import covariance, smooth
+    from bins500_graph.smoother import covariance
 
     monkeypatch.setattr(covariance, "REG_MAX", 1e-30)
-    rec = drive_factory("straight", duration_s=200.0, align_s=60.0, imu_rate_hz=100.0, gnss_rate_hz=1.0, seed=2)
-    fac = calibration_from_dict(rec.meta.factory_calibration)
-    cfg = {"calibration_states": "none", "gnss": {"use_position": False, "use_velocity": False},
-           "alignment": {"zero_velocity": False, "zero_rotation": False, "known_position": False},
-           "prior": {"initial_pos_sd_m": 1e12, "initial_vel_sd_mps": 1e12, "initial_att_sd_deg": 1e6}}
-    res = smooth(rec, clean_imu(rec, fac, None), rec.truth, cfg, fac)
+    rec, res = _singular_smoothing(drive_factory)
     assert res.info["solver"]["ok"] and "not positive definite" in res.info["solver"]["covariance_error"]
     nav = res.trajectory[["lat", "lon", "h", "vel_n", "vel_e", "vel_d", "roll", "pitch", "heading"]]
     assert np.all(np.isfinite(nav.to_numpy()))

@@ -29,6 +29,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from bins500_graph.filter.ekf_kernels import CODE_FALLBACK, CODE_INFLATED, CODE_REJECTED, gated_joseph
+
 
 @dataclass
 class UpdateOutcome:
@@ -91,11 +93,9 @@ class RobustUpdater:
         is compiled (:func:`bins500_graph.filter.ekf_kernels.gated_joseph`); what it does not handle (inputs
         not finite, ``S`` not positive definite) goes through :meth:`update_reference`, whose results it
         repeats."""
-        from bins500_graph.filter.ekf_kernels import CODE_FALLBACK, CODE_INFLATED, CODE_REJECTED, gated_joseph
-
         m = z.shape[0]
         if robust:
-            g_inf, g_rej = self._gates[m] if m in self._gates else self.gates(m)
+            g_inf, g_rej = self.gates(m)
             may_reject = self._rejections.get(kind, 0) < self.max_rej
         else:
             g_inf, g_rej, may_reject = np.inf, np.inf, False

@@ -63,6 +63,7 @@ from bins500_graph.base.transform import R_to_quat, R_to_rpy, quat_to_R, rpy_to_
 from bins500_graph.filter import alignment as al
 from bins500_graph.filter.clock import ClockSensitivity
 from bins500_graph.filter.ekf import RobustUpdater
+from bins500_graph.filter.ekf_kernels import nonfinite_code
 from bins500_graph.filter.initialise import course_epochs, course_heading_sd, imu_position_at_fix, initial_P
 from bins500_graph.filter.inputs import RunContext
 from bins500_graph.filter.protocol import ErrorModel
@@ -89,8 +90,6 @@ def nonfinite_part(model: ErrorModel) -> str | None:
     """Which part of ``model`` is not finite (``"navigation state"``, ``"covariance"``, ``"sensor
     compensation"``), or None; every element tested, in one compiled call
     (:func:`bins500_graph.filter.ekf_kernels.nonfinite_code`)."""
-    from bins500_graph.filter.ekf_kernels import nonfinite_code
-
     c = model.comp
     code = nonfinite_code(model.nav_ned(), model.P, c.b_g, c.b_a, c.E_g, c.E_a, c.mount, c.ref_lever,
                           float(c.odo_scale))

@@ -109,17 +109,7 @@ def inject_nav(nav, dx, i_pos, i_vel, i_att):
 @njit(cache=True)
 def quat_to_R_normalised(q):
     """:func:`bins500_graph.base.transform.quat_to_R` of one quaternion (wxyz), compiled: normalised first
-    (numpy's norm along an axis: the squares summed in order), then the same products (the same bits)."""
+    (numpy's norm along an axis: the squares summed in order), then :func:`quat_to_R_nb`'s products (the
+    same bits)."""
     norm = np.sqrt(((q[0] * q[0] + q[1] * q[1]) + q[2] * q[2]) + q[3] * q[3])
-    w, x, y, z = q[0] / norm, q[1] / norm, q[2] / norm, q[3] / norm
-    R = np.empty((3, 3))
-    R[0, 0] = 1 - 2 * (y * y + z * z)
-    R[0, 1] = 2 * (x * y - w * z)
-    R[0, 2] = 2 * (x * z + w * y)
-    R[1, 0] = 2 * (x * y + w * z)
-    R[1, 1] = 1 - 2 * (x * x + z * z)
-    R[1, 2] = 2 * (y * z - w * x)
-    R[2, 0] = 2 * (x * z - w * y)
-    R[2, 1] = 2 * (y * z + w * x)
-    R[2, 2] = 1 - 2 * (x * x + y * y)
-    return R
+    return quat_to_R_nb(np.array([q[0] / norm, q[1] / norm, q[2] / norm, q[3] / norm]))
