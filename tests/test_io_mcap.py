@@ -516,3 +516,51 @@ def test_sensor_error_truth_round_trips(tmp_path):
     assert np.any(back.truth["gyro_gm_x"].to_numpy() != 0.0)
     topics = {c["topic"] for c in read_info(path)["channels"]}
     assert "/truth/sensor_errors" in topics
+
+
+def test_batched_decode_equals_message_by_message(rec, rec_path, monkeypatch):
+    """The reader decodes a chunk's equal-length messages as one run (``BatchType.decode_run``); the
+    message-by-message path (``decode``, the reference) reads the very same recording bit for bit."""
+    fast = read_recording(rec_path)
+    monkeypatch.setattr(cdr.BatchType, "decode_run", lambda self, buf, starts, length: None)
+    slow = read_recording(rec_path)
+    pd.testing.assert_frame_equal(fast.imu, slow.imu, check_exact=True)
+    pd.testing.assert_frame_equal(fast.gnss, slow.gnss, check_exact=True)
+    pd.testing.assert_frame_equal(fast.truth, slow.truth, check_exact=True)
+
+
+def test_decode_run_against_decode():
+    """Messages at irregular offsets in one buffer: ``decode_run`` is ``decode`` of each, concatenated;
+    a run whose sequence counts differ, or with a payload that is not CDR, is left to ``decode``."""
+    rng = np.random.default_rng(3)
+    msgs = []
+    for _ in range(5):
+        cols = {name: rng.integers(0, 1 << 40, 4) if ros == "int64" else rng.normal(size=4)
+                for ros, name, _ in IMU_INCREMENT_BATCH.fields}
+        msgs.append(IMU_INCREMENT_BATCH.encode(cols))
+    length = len(msgs[0])
+    assert all(len(m) == length for m in msgs)
+    gaps = [7, 0, 13, 1, 40]  # other records between the messages
+    buf, starts = b"", []
+    for gap, m in zip(gaps, msgs):
+        buf += bytes(rng.integers(0, 256, gap, dtype=np.uint8))
+        starts.append(len(buf))
+        buf += m
+    starts = np.array(starts, np.int64)
+    run = IMU_INCREMENT_BATCH.decode_run(buf, starts, length)
+    one_by_one = [IMU_INCREMENT_BATCH.decode(buf, s, s + length) for s in starts]
+    assert set(run) == set(IMU_INCREMENT_BATCH.field_names)
+    for name in IMU_INCREMENT_BATCH.field_names:
+        np.testing.assert_array_equal(run[name], np.concatenate([d[name] for d in one_by_one]))
+        assert run[name].dtype == one_by_one[0][name].dtype
+    # a message with other sequence counts but the same length: not one layout
+    cols = {name: np.zeros(4) for _, name, _ in IMU_INCREMENT_BATCH.fields}
+    cols["t_ns"] = np.zeros(5, np.int64)
+    cols["dt_s"] = np.zeros(3)
+    odd = IMU_INCREMENT_BATCH.encode(cols)
+    assert len(odd) == length
+    assert IMU_INCREMENT_BATCH.decode_run(msgs[0] + odd, np.array([0, length]), length) is None
+    bad = b"\x01" + msgs[1][1:]  # big-endian encapsulation: decode names the problem
+    assert IMU_INCREMENT_BATCH.decode_run(msgs[0] + bad, np.array([0, length]), length) is None
+    with pytest.raises(cdr.CdrError, match="little-endian"):
+        IMU_INCREMENT_BATCH.decode(bad)

@@ -32,12 +32,11 @@ import math
 from typing import Any, Mapping
 
 import numpy as np
-from scipy.stats import chi2
+from scipy.special import chdtri  # scipy.stats costs half a second to import
 
 from bins500_graph.base.errors import Bins500Error
 from bins500_graph.filter.forward import run_forward
 from bins500_graph.io.importers.gnss import align_velocity, position_jumps
-from bins500_graph.identify.tune import TUNE_CHOICES, auto_tune
 from bins500_graph.prefilter.stage import clean_imu
 
 log = logging.getLogger(__name__)
@@ -53,7 +52,11 @@ NOISE_KEYS = ("gyro_arw_deg_rth", "accel_vrw_mps_rth")
 
 def check_tune(tune: str | None) -> None:
     """Refuse an unknown ``--tune`` value (one line, exit 2)."""
-    if tune is not None and tune not in TUNE_CHOICES:
+    if tune is None:
+        return
+    from bins500_graph.identify.tune import TUNE_CHOICES  # identify (scipy.stats) only when a run tunes
+
+    if tune not in TUNE_CHOICES:
         raise Bins500Error(f"unknown --tune {tune!r} ({' or '.join(TUNE_CHOICES)})")
 
 
@@ -70,7 +73,7 @@ def median_nis_ratio(result) -> float:
     inn = inn[inn["kind"].astype(str).str.startswith("gnss")]
     if not len(inn):
         return float("nan")
-    return float(np.median(inn["nis"].to_numpy(float) / chi2.median(inn["dof"].to_numpy(float))))
+    return float(np.median(inn["nis"].to_numpy(float) / chdtri(inn["dof"].to_numpy(float), 0.5)))
 
 
 def _after(t: np.ndarray, jumps: np.ndarray, window_s: float) -> np.ndarray:
@@ -164,6 +167,8 @@ def apply_tune(rec, cfg: Mapping[str, Any], calibration=None) -> tuple[dict[str,
     """
     if cfg["filter"].get("tune", "none") != "auto":
         return dict(cfg), None
+    from bins500_graph.identify.tune import auto_tune
+
     tuned, block = auto_tune(rec, clean_imu(rec, calibration, cfg), cfg)
     if block["status"] != "tuned" or rec.gnss is None or not len(rec.gnss):
         return tuned, block

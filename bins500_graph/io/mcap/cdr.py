@@ -137,6 +137,38 @@ class BatchType:
             return out
         return self._decode_general(buf, start, end)
 
+    def decode_run(self, buf, starts: np.ndarray, length: int) -> dict[str, np.ndarray] | None:
+        """Deserialise ``len(starts)`` messages of ``length`` bytes each, at ``buf[starts[i]:]``, at once.
+
+        The messages are concatenated field by field (message order), as :meth:`decode` of each one
+        followed by a concatenation would give.  Returns None when the run is not one uniform layout of
+        8-byte fields (another element type, a header that is not CDR_LE, sequence counts that differ
+        between the messages or run past the payload): the caller decodes those one by one, and
+        :meth:`decode` says what is wrong with a damaged one.
+        """
+        n = len(starts)
+        if not self.all_8_byte or n == 0 or length < 4 or (length - 4) % 8:
+            return None
+        with memoryview(buf) as view:  # one copy of the payloads, each a zero-copy slice of the chunk
+            rows = np.frombuffer(b"".join([view[s:s + length] for s in starts.tolist()]),
+                                 dtype=np.uint8).reshape(n, length)
+        if np.any(rows[:, 0] != 0) or np.any(rows[:, 1] != 1):
+            return None
+        words = np.ascontiguousarray(rows[:, 4:]).view("<u8")  # (n, words per message)
+        out = {}
+        i, nwords = 0, words.shape[1]
+        for dtype, name in self._dtypes:
+            if i >= nwords:
+                return None
+            counts = words[:, i] & np.uint64(0xFFFFFFFF)
+            count = int(counts[0])
+            stop = i + 1 + count
+            if stop > nwords or np.any(counts != counts[0]):
+                return None
+            out[name] = words[:, i + 1:stop].view(dtype).reshape(-1)
+            i = stop
+        return out
+
     def _decode_general(self, buf, start: int, end: int) -> dict[str, np.ndarray]:
         base = start + 4
         pos = base

@@ -252,16 +252,39 @@ def _collect_messages(c: Container, sinks: dict[int, _Sink]) -> None:
 
 
 def _walk_chunk(buf, sinks: dict[int, _Sink]) -> None:
-    """Records of one chunk: opcode u8, length u64, body; messages go to their channel's sink."""
+    """Records of one chunk: opcode u8, length u64, body; messages go to their channel's sink.
+
+    The walk only collects where each wanted message's payload lies; the payloads of a channel are then
+    decoded a run of equal-length messages at a time (:meth:`~bins500_graph.io.mcap.cdr.BatchType.
+    decode_run`), one by one where a run is not one uniform layout.
+    """
     k, end = 0, len(buf)
     unpack_len, unpack_ch = U64.unpack_from, U16.unpack_from
+    found: dict[int, tuple[list[int], list[int]]] = {ch: ([], []) for ch in sinks}
     while k < end:
         body = k + 9
         nxt = body + unpack_len(buf, k + 1)[0]
         if nxt > end:
             raise ValueError("record runs past the end of its chunk")
         if buf[k] == OP_MESSAGE:
-            sink = sinks.get(unpack_ch(buf, body)[0])
-            if sink is not None:  # message body: channel u16, sequence u32, log/publish time u64
-                sink.add(sink.btype.decode(buf, body + 22, nxt))
+            where = found.get(unpack_ch(buf, body)[0])
+            if where is not None:  # message body: channel u16, sequence u32, log/publish time u64
+                where[0].append(body + 22)
+                where[1].append(nxt)
         k = nxt
+    for ch, (starts, ends) in found.items():
+        if starts:
+            _decode_into(buf, sinks[ch], np.array(starts, np.int64), np.array(ends, np.int64))
+
+
+def _decode_into(buf, sink: _Sink, starts: np.ndarray, ends: np.ndarray) -> None:
+    """The messages at ``buf[starts[i]:ends[i]]`` into ``sink``, in order, a run of equal lengths at a time."""
+    lengths = ends - starts
+    cuts = [0, *(np.flatnonzero(np.diff(lengths)) + 1).tolist(), len(starts)]
+    for a, b in zip(cuts[:-1], cuts[1:]):
+        fields = sink.btype.decode_run(buf, starts[a:b], int(lengths[a]))
+        if fields is not None:
+            sink.add(fields)
+            continue
+        for s, e in zip(starts[a:b].tolist(), ends[a:b].tolist()):
+            sink.add(sink.btype.decode(buf, s, e))
