@@ -212,6 +212,32 @@ def test_standstill_detector_finds_the_true_stops(drive_factory):
         assert cover >= 0.6 * (b - a), (a, b, cover)
 
 
+def test_standstill_window_statistics_equal_the_cumulative_sum_formulation():
+    """The detector's one-pass kernel against the numpy formulation it replaced (cumulative sums of the
+    samples and of their squares, differences W apart): the same bits, on irregular intervals."""
+    from bins500_graph.prefilter.standstill import window_statistics
+
+    rng = np.random.default_rng(11)
+    n, W = 5003, 37
+    dt = 0.01 + 1e-3 * rng.random(n)
+    dtheta = (rng.normal(0.0, 1e-3, (n, 3)) + [1e-4, 0.0, 3e-4]) * dt[:, None]
+    dv = (rng.normal(0.0, 0.05, (n, 3)) + [0.3, -0.1, -9.8]) * dt[:, None]
+
+    def reference(x):
+        c1 = np.concatenate([np.zeros((1, 3)), np.cumsum(x, axis=0)])
+        c2 = np.concatenate([[0.0], np.cumsum(np.sum(x * x, axis=1))])
+        s1, s2 = c1[W:] - c1[:-W], c2[W:] - c2[:-W]
+        return np.maximum(s2 - np.sum(s1 * s1, axis=1) / W, 0.0), s1 / W
+
+    S_a, S_w, a_mag, w_mean = window_statistics(dt, np.ascontiguousarray(dtheta.T), np.ascontiguousarray(dv.T), W)
+    (S_a_ref, a_mean_ref), (S_w_ref, w_mean_ref) = reference(dv / dt[:, None]), reference(dtheta / dt[:, None])
+    assert S_a.shape == S_w.shape == a_mag.shape == (n - W + 1,) and w_mean.shape == (n - W + 1, 3)
+    np.testing.assert_array_equal(S_a, S_a_ref)
+    np.testing.assert_array_equal(S_w, S_w_ref)
+    np.testing.assert_array_equal(a_mag, np.linalg.norm(a_mean_ref, axis=1))
+    np.testing.assert_array_equal(w_mean, w_mean_ref)
+
+
 def test_standstills_are_flagged_and_updated(drive_factory):
     from bins500_graph.filter.forward import run_forward
 

@@ -65,6 +65,7 @@ KERNELS: tuple[tuple[str, str, str, tuple, float], ...] = (
     ("phi", "filter.phi.error_model", "fill_Qc", (F2, I1, I2, I2, F1), 0.35),
     ("phi", "prefilter.integrity", "stuck_runs", (F1, i8, F1, i8, f8, f8, I1, I1), 0.2),
     ("phi", "prefilter.spikes", "tail_count", (F1, F1, i8, f8), 0.1),
+    ("phi", "prefilter.standstill", "window_statistics", (F1r, F2r, F2r, i8), 1.1),
     ("phi", "filter.phi.measurements", "vehicle_velocity_kernel", (F1, F2, F1, F1, i8, i8, i8, i8, i8), 1.0),
     ("phi", "filter.kernels", "mounted_R_vb", (F2, f8, f8), 0.2),
     ("phi", "filter.ekf_kernels", "gated_joseph", (F2, F1, F2, F2, f8, f8, b1, F1, F1), 10.3),

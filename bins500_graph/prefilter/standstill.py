@@ -59,6 +59,7 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
+from numba import njit
 
 from bins500_graph.base.earth import OMEGA_IE, gravity_normal
 from bins500_graph.config.prefilter import StandstillDetectorSettings
@@ -83,16 +84,54 @@ class StandstillResult:
     info: dict[str, Any] = field(default_factory=dict)
 
 
-def _window_sums(x: np.ndarray, W: int) -> tuple[np.ndarray, np.ndarray]:
-    """Sums over sliding windows of ``W`` samples (k = n - W + 1 windows): of ``x`` (k, 3) and of ``|x|^2`` (k,)."""
-    c1 = np.concatenate([np.zeros((1, 3)), np.cumsum(x, axis=0)])
-    c2 = np.concatenate([[0.0], np.cumsum(np.sum(x * x, axis=1))])
-    return c1[W:] - c1[:-W], c2[W:] - c2[:-W]
+@njit(cache=True)
+def window_statistics(dt, dtheta, dv, W):
+    """Per window of ``W`` samples (``k = n - W + 1`` windows): the spreads ``S_a``, ``S_w`` (k,) of the
+    specific force ``dv / dt`` and the rate ``dtheta / dt`` about their window means, the mean's magnitude
+    ``|a_mean|`` (k,) and the mean rate ``w_mean`` (k, 3); one pass, no (n, 3) temporaries.  ``dtheta``, ``dv``
+    are (3, n): axis by axis, the layout of the increments' DataFrame block.
 
-
-def _spread(s1: np.ndarray, s2: np.ndarray, W: int) -> np.ndarray:
-    """Sum of squares about the window mean, ``sum |x|^2 - |sum x|^2 / W`` (>= 0)."""
-    return np.maximum(s2 - np.sum(s1 * s1, axis=1) / W, 0.0)
+    The sums are the differences of running sums, ``c[i + W] - c[i]`` with ``c[j] = c[j - 1] + x[j - 1]``
+    (a ring of the last ``W + 1`` values), the spread is ``max(sum |x|^2 - |sum x|^2 / W, 0)``: the
+    operations of the numpy formulation (``np.cumsum``, ``np.sum(x * x, axis=1)``) in its order, so the same
+    bits (``tests/test_standstill.py`` compares them)."""
+    n = dt.shape[0]
+    k = n - W + 1
+    S_a, S_w = np.empty(k), np.empty(k)
+    a_mag, w_mean = np.empty(k), np.empty((k, 3))
+    ring_a, ring_w = np.zeros((W + 1, 3)), np.zeros((W + 1, 3))  # running sums c[j], slot j % (W + 1)
+    ring_a2, ring_w2 = np.zeros(W + 1), np.zeros(W + 1)
+    ca, cw = np.zeros(3), np.zeros(3)
+    ca2, cw2 = 0.0, 0.0
+    for j in range(1, n + 1):
+        i = j - 1
+        ya0, ya1, ya2 = dv[0, i] / dt[i], dv[1, i] / dt[i], dv[2, i] / dt[i]
+        yw0, yw1, yw2 = dtheta[0, i] / dt[i], dtheta[1, i] / dt[i], dtheta[2, i] / dt[i]
+        ca[0] += ya0
+        ca[1] += ya1
+        ca[2] += ya2
+        cw[0] += yw0
+        cw[1] += yw1
+        cw[2] += yw2
+        ca2 += (ya0 * ya0 + ya1 * ya1) + ya2 * ya2
+        cw2 += (yw0 * yw0 + yw1 * yw1) + yw2 * yw2
+        slot = j % (W + 1)
+        for a in range(3):
+            ring_a[slot, a] = ca[a]
+            ring_w[slot, a] = cw[a]
+        ring_a2[slot] = ca2
+        ring_w2[slot] = cw2
+        if j >= W:
+            w0 = j - W  # the window of samples j - W .. j - 1
+            old = w0 % (W + 1)
+            sa0, sa1, sa2 = ca[0] - ring_a[old, 0], ca[1] - ring_a[old, 1], ca[2] - ring_a[old, 2]
+            sw0, sw1, sw2 = cw[0] - ring_w[old, 0], cw[1] - ring_w[old, 1], cw[2] - ring_w[old, 2]
+            S_a[w0] = max((ca2 - ring_a2[old]) - ((sa0 * sa0 + sa1 * sa1) + sa2 * sa2) / W, 0.0)
+            S_w[w0] = max((cw2 - ring_w2[old]) - ((sw0 * sw0 + sw1 * sw1) + sw2 * sw2) / W, 0.0)
+            m0, m1, m2 = sa0 / W, sa1 / W, sa2 / W
+            a_mag[w0] = np.sqrt((m0 * m0 + m1 * m1) + m2 * m2)  # numpy's norm along an axis
+            w_mean[w0, 0], w_mean[w0, 1], w_mean[w0, 2] = sw0 / W, sw1 / W, sw2 / W
+    return S_a, S_w, a_mag, w_mean
 
 
 def _runs(flag: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -130,14 +169,12 @@ def detect_standstills(t: np.ndarray, dt: np.ndarray, dtheta: np.ndarray, dv: np
     if not settings.enabled or n < 2 * W or W < 2:
         info["enabled"] = bool(settings.enabled)
         return StandstillResult(empty_standstills(), info)
-    y_a = dv / dt[:, None]
-    y_w = dtheta / dt[:, None]
     sig_a = settings.noise_scale * settings.accel_vrw_mps_rts / np.sqrt(dt_nom)
     sig_w = settings.noise_scale * settings.gyro_arw_rad_rts / np.sqrt(dt_nom)
     sig_a, sig_w = max(sig_a, 1e-9), max(sig_w, 1e-12)
-    sa1, sa2 = _window_sums(y_a, W)
-    sw1, sw2 = _window_sums(y_w, W)
-    S_a, S_w = _spread(sa1, sa2, W), _spread(sw1, sw2, W)
+    # (3, n) C-contiguous: a DataFrame's columns come out of ``to_numpy`` as the transpose of that, no copy here
+    S_a, S_w, mag, w_mean = window_statistics(np.ascontiguousarray(dt, float), np.ascontiguousarray(dtheta.T, float),
+                                              np.ascontiguousarray(dv.T, float), W)
     dof_spread = 6 * (W - 1)
     gate_spread = float(chdtri(dof_spread, 1.0 - settings.stationary_quantile))
 
@@ -154,11 +191,12 @@ def detect_standstills(t: np.ndarray, dt: np.ndarray, dtheta: np.ndarray, dv: np
         source = "first quiet run"
     T_ref = float(np.sum(dt[:n_ref])) if n_ref else 0.0
     if n_ref >= 2 * W and T_ref >= settings.reference_min_s:
-        f_mean, w_mean = y_a[:n_ref].mean(axis=0), y_w[:n_ref].mean(axis=0)
+        y_a, y_w = dv[:n_ref] / dt[:n_ref, None], dtheta[:n_ref] / dt[:n_ref, None]
+        f_ref, w_ref = y_a.mean(axis=0), y_w.mean(axis=0)
         # the noise measured there raises the model's (vibration of a running engine)
-        sig_a = max(sig_a, float(np.sqrt(np.mean(np.var(y_a[:n_ref], axis=0)))))
-        sig_w = max(sig_w, float(np.sqrt(np.mean(np.var(y_w[:n_ref], axis=0)))))
-        g_ref, b_ref = float(np.linalg.norm(f_mean)), w_mean
+        sig_a = max(sig_a, float(np.sqrt(np.mean(np.var(y_a, axis=0)))))
+        sig_w = max(sig_w, float(np.sqrt(np.mean(np.var(y_w, axis=0)))))
+        g_ref, b_ref = float(np.linalg.norm(f_ref)), w_ref
         sd_g = sig_a / np.sqrt(n_ref)
         sd_b = float(np.hypot(sig_w / np.sqrt(n_ref), OMEGA_IE))
         ref = {"source": source, "duration_s": T_ref}
@@ -174,9 +212,8 @@ def detect_standstills(t: np.ndarray, dt: np.ndarray, dtheta: np.ndarray, dv: np
             sd_g = float(np.hypot(sd_g, 0.03))  # normal gravity spans 9.78-9.83 m/s^2 over the latitudes
         sd_b = float(np.hypot(settings.gyro_bias_sd_rps, OMEGA_IE))
         ref = {"source": "noise model and priors (no initial standstill)", "duration_s": 0.0}
-    mag = np.linalg.norm(sa1 / W, axis=1)
     stat = (S_a / sig_a ** 2 + S_w / sig_w ** 2 + (mag - g_ref) ** 2 / (sig_a ** 2 / W + sd_g ** 2)
-            + np.sum((sw1 / W - b_ref) ** 2, axis=1) / (sig_w ** 2 / W + sd_b ** 2))
+            + np.sum((w_mean - b_ref) ** 2, axis=1) / (sig_w ** 2 / W + sd_b ** 2))
     dof = 6 * W - 2
     gate = float(chdtri(dof, 1.0 - settings.stationary_quantile))
     still_win = stat <= gate
