@@ -1,4 +1,5 @@
-"""Importing the package turns off numpy's transparent-huge-page advice (bins500_graph/__init__.py).
+"""Importing the package turns off numpy's transparent-huge-page advice (bins500_graph/__init__.py); the command
+line keeps freed column-length blocks for reuse (bins500_graph/cli/app.py).
 
 Checked on the kernel's own account of the process (``AnonHugePages`` in /proc/self/smaps_rollup) after a
 64 MB array is touched, in a fresh interpreter, with numpy's behaviour kept as the control: where the
@@ -49,3 +50,28 @@ def test_large_arrays_get_no_huge_pages():
         pytest.skip("the kernel gives no transparent huge pages here even with numpy's advice")
     assert control >= 2048  # numpy's advice honoured: at least one 2 MB page
     assert _huge_kb(keep_numpy=False) == 0
+
+
+# ---- the command line's allocator settings (bins500_graph/cli/app.py, _keep_large_blocks)
+
+_REUSE_PROBE = """
+import resource, sys
+import numpy as np
+from bins500_graph.cli.app import _keep_large_blocks
+_keep_large_blocks()
+a = np.ones(3_000_000); del a       # a column-length block (24 MB), freed
+r0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+a = np.ones(3_000_000); del a       # the next one
+print(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - r0)
+"""
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux") or os.confstr("CS_GNU_LIBC_VERSION") is None,
+                    reason="glibc's mallopt only")
+def test_command_line_reuses_a_freed_column_block():
+    """After ``_keep_large_blocks`` a freed 24 MB block is reused: the next array of that size faults (almost)
+    none of its 5,860 pages in (glibc's defaults map it afresh or grow the heap into new pages: a few hundred
+    to thousands of faults measured)."""
+    env = {k: v for k, v in os.environ.items() if k != "BINS500_MALLOC_DEFAULTS"}
+    out = subprocess.run([sys.executable, "-c", _REUSE_PROBE], env=env, capture_output=True, text=True, check=True)
+    assert int(out.stdout.strip()) < 50  # 0 measured

@@ -6,6 +6,7 @@ Heavy modules (numba kernels, mcap, gtsam, matplotlib) are imported inside the c
 
 from __future__ import annotations
 
+import ctypes
 import importlib
 import logging
 import os
@@ -416,8 +417,37 @@ def demo(out: Path = typer.Option(Path("runs/demo"), "--out", help="Run folder o
     _run("demo", out=out)
 
 
+#: glibc ``mallopt`` parameters and the values the command-line process sets (``_keep_large_blocks``)
+M_TRIM_THRESHOLD, M_MMAP_THRESHOLD = -1, -3
+MMAP_THRESHOLD_BYTES = 32 * 2 ** 20
+TRIM_THRESHOLD_BYTES = 128 * 2 ** 20
+
+
+def _keep_large_blocks() -> None:
+    """Let glibc's allocator reuse the blocks of the IMU-length arrays instead of mapping fresh pages for each.
+
+    A 1 h 1 kHz drive makes many short-lived arrays of 3.6 M samples (29 MB a column).  glibc serves blocks
+    above its mmap threshold (dynamic, at most 32 MB) with a fresh ``mmap`` and unmaps them on free, so every
+    such temporary pays a page fault per 4 kB page on first touch: a 1 h ``calibrate`` took 1.0 M minor
+    faults and 2.4 s of system time.  Blocks up to 32 MiB from the heap, and at most 128 MiB of free heap kept
+    before trimming: 0.50 M faults, 1.3 s of system time, peak RSS +5 % (docs/benchmarks.md, "Allocator").
+    Only this process (the command line), only glibc; ``BINS500_MALLOC_DEFAULTS=1`` keeps glibc's behaviour.
+    Results are unchanged: only where the memory comes from."""
+    if os.environ.get("BINS500_MALLOC_DEFAULTS") == "1" or not sys.platform.startswith("linux"):
+        return
+    try:
+        libc = ctypes.CDLL(None)
+        mallopt = libc.mallopt
+    except (OSError, AttributeError):  # not glibc (musl has no mallopt): nothing to tune
+        return
+    mallopt.argtypes, mallopt.restype = [ctypes.c_int, ctypes.c_int], ctypes.c_int
+    mallopt(M_MMAP_THRESHOLD, MMAP_THRESHOLD_BYTES)
+    mallopt(M_TRIM_THRESHOLD, TRIM_THRESHOLD_BYTES)
+
+
 def main() -> None:
     """Console-script entry point."""
+    _keep_large_blocks()
     app(prog_name="bins500")
 
 
