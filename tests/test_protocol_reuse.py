@@ -264,3 +264,28 @@ def test_batched_land_factors_are_gtsams(drive_factory):
         e_b = lin.whitened_residuals(values)[kind]
         np.testing.assert_allclose(e_b, e_gt, rtol=1e-12, atol=1e-12)
         assert np.mean(np.linalg.norm(e_b, axis=1) > lin.land_threshold) > 0.05  # the kernel reweights some
+
+
+def test_keyframe_integrals_computed_beforehand_are_the_graphs_own(demo_short):
+    """``calibrate`` preintegrates in a thread beside the forward filter (smoother.graph.keyframe_integrals):
+    the graph built with them is the graph built without (the same IMU factors to the bit), and integrals of
+    other keyframes (another interval) are not used."""
+    from bins500_graph.smoother.graph import build_graph, keyframe_integrals
+    from bins500_graph.smoother.initial import forward_initial
+
+    rec, cfg, cal, imu, fwd = demo_short
+    st = SmootherSettings.from_config(cfg)
+    init = forward_initial(fwd)
+    own = build_graph(rec, imu, init, st, cal)
+    ki = keyframe_integrals(rec, imu, st)
+    given = build_graph(rec, imu, init, st, cal, integrals=ki)
+    other = keyframe_integrals(rec, imu, dataclasses.replace(st, keyframe_interval_s=2.0 * st.keyframe_interval_s))
+    assert len(other.kf_idx) < len(ki.kf_idx)
+    fallback = build_graph(rec, imu, init, st, cal, integrals=other)
+    for sg in (given, fallback):
+        assert sg.graph.size() == own.graph.size()
+        assert sg.graph.error(sg.values) == own.graph.error(own.values)
+    imu_factors = [p for p, t in enumerate(own.factor_types) if t == "imu"]
+    for p in imu_factors[:: max(1, len(imu_factors) // 20)]:
+        np.testing.assert_array_equal(given.keepalive[p].unwhitenedError(given.values),
+                                      own.keepalive[p].unwhitenedError(own.values))

@@ -51,6 +51,7 @@ from __future__ import annotations
 import dataclasses
 import logging
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any, Mapping
 
@@ -71,7 +72,7 @@ from bins500_graph.calibration.file import PARAMETER_NAMES, flat_parameters, new
 from bins500_graph.config import load_config
 from bins500_graph.filter.forward import run_forward
 from bins500_graph.prefilter.stage import clean_imu
-from bins500_graph.smoother import smooth
+from bins500_graph.smoother import keyframe_integrals, smooth
 from bins500_graph.smoother.initial import forward_initial
 
 log = logging.getLogger(__name__)
@@ -166,22 +167,27 @@ def calibrate(rec: Recording, factory: Calibration, config: Mapping[str, Any] | 
     imu = clean_imu(rec, factory, cfg)
     timing["prefilter"] = time.perf_counter() - t0
 
-    t0 = time.perf_counter()
-    fwd = run_forward(rec, cfg, factory, gnss_mask=gnss_mask, imu=imu)
-    timing["forward"] = time.perf_counter() - t0
-    if on_forward is not None:
-        on_forward(fwd)
+    settings = SmootherSettings.from_config(cfg)
+    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="bins500-preintegrate") as pool:
+        # the smoother's keyframes and preintegrated increments need no forward solution: computed on another
+        # core while the forward filter runs (the kernel releases the GIL); the same numbers either way
+        integrals = pool.submit(keyframe_integrals, rec, imu, settings)
+        t0 = time.perf_counter()
+        fwd = run_forward(rec, cfg, factory, gnss_mask=gnss_mask, imu=imu)
+        timing["forward"] = time.perf_counter() - t0
+        if on_forward is not None:
+            on_forward(fwd)
 
-    t0 = time.perf_counter()
-    sm = smooth(rec, imu, forward_initial(fwd), cfg, factory, gnss_mask=gnss_mask, extra_flags=clock_flags(fwd))
-    timing["smoother"] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        sm = smooth(rec, imu, forward_initial(fwd), cfg, factory, gnss_mask=gnss_mask, extra_flags=clock_flags(fwd),
+                    integrals=integrals.result())
+        timing["smoother"] = time.perf_counter() - t0
     solver = sm.info.get("solver", {})
     if not solver.get("ok", False):
         raise Bins500Error(f"smoother did not converge ({solver.get('iterations')} iterations, error "
                            f"{solver.get('initial_error')} -> {solver.get('final_error')}): no refined calibration")
 
     t0 = time.perf_counter()
-    settings = SmootherSettings.from_config(cfg)
     # the smoother's own marginals at its solution; the rebuild (second graph build) only without them
     own = smoother_blocks(sm, settings)
     names, blocks = own if own is not None else posterior_blocks(rec, imu, sm, settings, factory,

@@ -42,11 +42,12 @@ from bins500_graph.smoother.result import (BIAS_COLUMNS, BIAS_SD_COLUMNS, Smooth
 from bins500_graph.base.flags import build_flags, flag_frame
 from bins500_graph.smoother.batch import BatchedLinearizer
 from bins500_graph.smoother.covariance import ChainArrowSystem
-from bins500_graph.smoother.graph import build_graph
+from bins500_graph.smoother.graph import KeyframeIntegrals, build_graph, keyframe_integrals
 from bins500_graph.smoother.resolve import MaskedResolver, keyframe_states, solve_graph, solver_verdict
 from bins500_graph.smoother.solver import KeyLayout
 
-__all__ = ["smooth", "smooth_with_resolver", "smoother_flags", "SmoothedResult", "MaskedResolver"]
+__all__ = ["smooth", "smooth_with_resolver", "smoother_flags", "SmoothedResult", "MaskedResolver", "KeyframeIntegrals",
+           "keyframe_integrals"]
 
 log = logging.getLogger(__name__)
 
@@ -175,7 +176,7 @@ def smoother_flags(residuals: Mapping[str, np.ndarray], gnss_times: Mapping[str,
 
 def smooth(rec: Recording, imu: CleanImu, initial: pd.DataFrame, config: Mapping[str, Any] | None,
            calibration: Calibration | None = None, *, gnss_mask: np.ndarray | None = None,
-           extra_flags: pd.DataFrame | None = None) -> SmoothedResult:
+           extra_flags: pd.DataFrame | None = None, integrals: KeyframeIntegrals | None = None) -> SmoothedResult:
     """Batch-smooth one drive.
 
     Parameters
@@ -201,25 +202,28 @@ def smooth(rec: Recording, imu: CleanImu, initial: pd.DataFrame, config: Mapping
         Flag rows (:data:`~bins500_graph.base.flags.FLAG_COLUMNS`) merged into the result's flags:
         the forward run's GNSS time-offset flags (``source == "clock"``; the smoother has no clock
         diagnostic of its own and a time-tag offset biases both solutions alike).
+    integrals : KeyframeIntegrals, optional
+        :func:`~bins500_graph.smoother.graph.keyframe_integrals` of this drive, computed beforehand.
 
     Returns
     -------
     SmoothedResult
     """
     return smooth_with_resolver(rec, imu, initial, config, calibration, gnss_mask=gnss_mask,
-                                extra_flags=extra_flags)[0]
+                                extra_flags=extra_flags, integrals=integrals)[0]
 
 
 def smooth_with_resolver(rec: Recording, imu: CleanImu, initial: pd.DataFrame, config: Mapping[str, Any] | None,
                          calibration: Calibration | None = None, *, gnss_mask: np.ndarray | None = None,
-                         extra_flags: pd.DataFrame | None = None) -> tuple[SmoothedResult, MaskedResolver]:
+                         extra_flags: pd.DataFrame | None = None,
+                         integrals: KeyframeIntegrals | None = None) -> tuple[SmoothedResult, MaskedResolver]:
     """:func:`smooth` (same parameters), and the :class:`MaskedResolver` of its solution."""
 
     timing: dict[str, float] = {}
     t0 = time.perf_counter()
     settings = SmootherSettings.from_config(config)
     calibration = imu.calibration if calibration is None else calibration
-    sg = build_graph(rec, imu, initial, settings, calibration, gnss_mask=gnss_mask)
+    sg = build_graph(rec, imu, initial, settings, calibration, gnss_mask=gnss_mask, integrals=integrals)
     linearizer = BatchedLinearizer(sg.graph, sg.keepalive, sg.batch)
     timing["build_s"] = time.perf_counter() - t0
 

@@ -50,7 +50,7 @@ from bins500_graph.smoother.land import add_land_factors
 from bins500_graph.smoother.factors.zero_velocity_factor import (make_known_position_factor,
                                                                  make_zero_rotation_factor,
                                                                  make_zero_velocity_factor)
-from bins500_graph.smoother.preintegration import preintegrate
+from bins500_graph.smoother.preintegration import Preintegrated, preintegrate
 from bins500_graph.base.transform import R_en, cross3, ecef_to_lla, lla_to_ecef, rpy_to_R
 from bins500_graph.base.units import DEG_TO_RAD, DPH_TO_RPS, MG_TO_MPS2
 
@@ -252,8 +252,45 @@ def _gap_covariance(t: np.ndarray, gaps: tuple[np.ndarray, np.ndarray], kf_idx: 
     return out
 
 
+@dataclass(frozen=True)
+class KeyframeIntegrals:
+    """The part of a drive's graph that needs no initial trajectory: the keyframes (boundary indices) and the
+    increments preintegrated between them.  ``calibrate`` computes it beside the forward filter
+    (:func:`keyframe_integrals` in a thread; the kernel releases the GIL) and hands it to :func:`build_graph`."""
+
+    kf_idx: np.ndarray
+    pre: Preintegrated
+
+
+def _keyframes(gnss: pd.DataFrame, boundaries: np.ndarray, settings: SmootherSettings) -> np.ndarray:
+    """Keyframe boundary indices: the regular grid and every GNSS epoch the recording has, masked ones included
+    (the outage protocol compares the smoothed solution with the cut-out fixes at those epochs)."""
+    if settings.keyframes_at_gnss and len(gnss):
+        t_all = gnss.index.to_numpy(float)
+        extra = t_all[(t_all >= boundaries[0]) & (t_all <= boundaries[-1])]
+    else:
+        extra = np.zeros(0)
+    return _keyframe_indices(boundaries, settings.keyframe_interval_s, extra)
+
+
+def _preintegrate_keyframes(dt, dth, dv, kf_idx, settings: SmootherSettings) -> Preintegrated:
+    cs = CalibrationState.select(settings.calibration_states, settings.calibration_custom)
+    return preintegrate(dt, dth, dv, kf_idx, cal_triad=cs.triad, cal_row=cs.row, cal_col=cs.col,
+                        gyro_arw_rad_rts=settings.noise.gyro_arw_rad_rts,
+                        accel_vrw_mps_rts=settings.noise.accel_vrw_mps_rts,
+                        compensate_rotation=settings.compensate_rotation)
+
+
+def keyframe_integrals(rec: Recording, imu: CleanImu, settings: SmootherSettings) -> KeyframeIntegrals:
+    """:class:`KeyframeIntegrals` of a drive (what :func:`build_graph` would compute for them)."""
+    t, dt, dth, dv = _imu_arrays(imu.imu)
+    kf_idx = _keyframes(rec.gnss, np.concatenate([[t[0] - dt[0]], t]), settings)
+    return KeyframeIntegrals(kf_idx, _preintegrate_keyframes(dt, dth, dv, kf_idx, settings))
+
+
 def build_graph(rec: Recording, imu: CleanImu, initial: pd.DataFrame, settings: SmootherSettings,
-                calibration: Calibration, *, gnss_mask: np.ndarray | None = None) -> SmootherGraph:
+                calibration: Calibration, *, gnss_mask: np.ndarray | None = None,
+                integrals: KeyframeIntegrals | None = None) -> SmootherGraph:
     """The factor graph and initial values of one drive.
 
     Parameters
@@ -264,6 +301,8 @@ def build_graph(rec: Recording, imu: CleanImu, initial: pd.DataFrame, settings: 
     settings : SmootherSettings
     calibration : Calibration  the one the prefilter applied (its sigmas are the priors)
     gnss_mask : (n_gnss,) bool ndarray, optional  False = fix removed (outage protocol)
+    integrals : KeyframeIntegrals, optional  :func:`keyframe_integrals` of this drive and settings, computed
+        beforehand (used when its keyframes are the ones found here)
     """
     t, dt, dth, dv = _imu_arrays(imu.imu)
     boundaries = np.concatenate([[t[0] - dt[0]], t])
@@ -285,14 +324,7 @@ def build_graph(rec: Recording, imu: CleanImu, initial: pd.DataFrame, settings: 
     gsel = gnss[use] if len(gnss) else gnss
     t_gnss = gsel.index.to_numpy(float) if len(gsel) else np.zeros(0)
 
-    # keyframes at every GNSS epoch the recording has, masked ones included: the outage protocol compares
-    # the smoothed solution with the cut-out fixes at those epochs (no interpolation between keyframes)
-    if settings.keyframes_at_gnss and len(gnss):
-        t_all = gnss.index.to_numpy(float)
-        extra = t_all[(t_all >= boundaries[0]) & (t_all <= boundaries[-1])]
-    else:
-        extra = np.zeros(0)
-    kf_idx = _keyframe_indices(boundaries, settings.keyframe_interval_s, extra)
+    kf_idx = _keyframes(gnss, boundaries, settings)
     t_kf = boundaries[kf_idx]
     n_kf = len(t_kf)
     if n_kf < 2:
@@ -300,10 +332,10 @@ def build_graph(rec: Recording, imu: CleanImu, initial: pd.DataFrame, settings: 
 
     R_eb, p_e, v_e, bias0 = _interp_initial(initial, t_kf)
     cs = CalibrationState.select(settings.calibration_states, settings.calibration_custom)
-    pre = preintegrate(dt, dth, dv, kf_idx, cal_triad=cs.triad, cal_row=cs.row, cal_col=cs.col,
-                       gyro_arw_rad_rts=settings.noise.gyro_arw_rad_rts,
-                       accel_vrw_mps_rts=settings.noise.accel_vrw_mps_rts,
-                       compensate_rotation=settings.compensate_rotation)
+    if integrals is not None and np.array_equal(integrals.kf_idx, kf_idx):
+        pre = integrals.pre
+    else:
+        pre = _preintegrate_keyframes(dt, dth, dv, kf_idx, settings)
     g_mid = gravitation_e(0.5 * (p_e[:-1] + p_e[1:]))
 
     graph = gtsam.NonlinearFactorGraph()

@@ -187,7 +187,7 @@ def _exp_jr(th, E, Jr):
     Jr[2, 1] -= b * x
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)  # nogil: calibrate runs it in a thread beside the forward filter
 def _preintegrate_kernel(dt, dtheta, dv, bounds, cal_triad, cal_row, cal_col,
                          gyro_var_rate, accel_var_rate, compensate):
     n_int = bounds.shape[0] - 1
