@@ -1,5 +1,6 @@
 """`bins500 forward --no-gnss --init truth` end to end: real MCAP file, real CLI, parsed summary."""
 
+import hashlib
 import subprocess
 import sys
 
@@ -34,6 +35,8 @@ def test_free_inertial_replay_of_ideal_drive(ideal_figure8, tmp_path, valid_summ
     assert set(summary["timing_s"]) >= {"read", "prefilter", "forward", "smoother", "total"}
     assert summary["timing_s"]["forward"] > 0 and summary["timing_s"]["smoother"] is None
     assert ideal_figure8.read_bytes() == before  # the recording is never modified
+    # hashed in a thread while the recording is read (base.files.sha256_in_background): the file's digest
+    assert summary["recording"]["sha256"] == hashlib.sha256(before).hexdigest()
     assert (tmp_path / "run" / "forward_trajectory.parquet").exists()
 
 

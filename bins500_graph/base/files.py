@@ -12,9 +12,10 @@ import json
 import math
 import os
 import tempfile
+from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any, Callable, Iterator
 
 import numpy as np
 
@@ -31,6 +32,16 @@ def file_sha256(path: str | os.PathLike, chunk: int = 1 << 20) -> str:
     except OSError as exc:
         raise Bins500Error(f"cannot read file ({exc.strerror})", path) from None
     return digest.hexdigest()
+
+
+def sha256_in_background(path: str | os.PathLike) -> Callable[[], str]:
+    """Start :func:`file_sha256` of ``path`` in a thread; returns the call that waits for the hex digest (and
+    raises what the hashing raised).  ``hashlib`` releases the GIL on large blocks, so a command hashes its
+    recording on another core while it reads and processes it (the recording block of ``summary.json``)."""
+    pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="bins500-sha256")
+    future = pool.submit(file_sha256, path)
+    pool.shutdown(wait=False)
+    return future.result
 
 
 _UMASK = os.umask(0)  # read once at import (single-threaded then): os.umask can only be read by setting it

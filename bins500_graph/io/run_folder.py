@@ -379,12 +379,13 @@ def run_provenance() -> dict[str, Any]:
     }
 
 
-def recording_block(path: str | os.PathLike, rec) -> dict[str, Any]:
+def recording_block(path: str | os.PathLike, rec, sha256: str | None = None) -> dict[str, Any]:
     """The ``recording`` block: ``{path, sha256, duration_s, imu_rate_hz, gnss_rate_hz}`` of a
-    :class:`~bins500_graph.base.tables.Recording` read from ``path``."""
+    :class:`~bins500_graph.base.tables.Recording` read from ``path`` (``sha256``: its digest when the caller has
+    it, :func:`~bins500_graph.base.files.sha256_in_background`)."""
     return {
         "path": str(path),
-        "sha256": file_sha256(path),
+        "sha256": file_sha256(path) if sha256 is None else sha256,
         "duration_s": rec.duration_s,
         "imu_rate_hz": rec.imu_rate_hz,
         "gnss_rate_hz": rec.meta.gnss_rate_hz,

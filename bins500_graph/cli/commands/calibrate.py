@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from bins500_graph.base.errors import Bins500Error
-from bins500_graph.base.files import file_sha256
+from bins500_graph.base.files import file_sha256, sha256_in_background
 from bins500_graph.io import run_folder
 from bins500_graph.calibration.file import calibration_from_dict, flat_parameters, load_calibration, new_provenance, save_calibration
 from bins500_graph.calibration.pipeline import calibrate
@@ -81,10 +81,11 @@ def run(recording: Path, calib: Path, output: Path, config: Path | None, force: 
     predicted = _read_plan(plan)
     timer = run_folder.StageTimer()
     with timer("read"):
+        digest = sha256_in_background(recording)  # on another core while the recording is read
         rec = read_recording(recording)
         cfg = load_config(config, {"filter": {"tune": tune}})
         factory = load_calibration(calib)
-        rec_block = run_folder.recording_block(recording, rec)
+        rec_block = run_folder.recording_block(recording, rec, sha256=digest())
         parent_sha = file_sha256(calib)
     with timer("tune"):
         cfg, tune_block = apply_tune(rec, cfg, factory)

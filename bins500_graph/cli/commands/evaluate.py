@@ -22,6 +22,7 @@ from pathlib import Path
 
 from bins500_graph.io import run_folder
 from bins500_graph.base.errors import Bins500Error
+from bins500_graph.base.files import sha256_in_background
 from bins500_graph.calibration.file import load_calibration
 from bins500_graph.cli.reference_options import reference_summary
 from bins500_graph.cli.commands.tuning import apply_tune, check_tune
@@ -67,12 +68,13 @@ def run(recording: Path, calib: Path | None, config: Path | None, model: str, ou
     out = Path(out)
     timer = run_folder.StageTimer()
     with timer("read"):
+        digest = sha256_in_background(recording)  # on another core while the recording is read
         rec = read_recording(recording)
         if reference is not None:
             rec = reference.attach(rec)
         cfg = load_config(config, {"filter": {"model": model, "tune": tune}})  # None: the file (or default) decides
         cal = load_calibration(calib) if calib is not None else None
-        rec_block = run_folder.recording_block(recording, rec)
+        rec_block = run_folder.recording_block(recording, rec, sha256=digest())
     with timer("tune"):  # tune "auto": the noise identified from the drive's standstills (.tuning)
         cfg, tune_block = apply_tune(rec, cfg, cal)
     result = evaluate(rec, cfg, cal, outage_s=outage, period_s=period, smoothed=smoother, workers=workers)

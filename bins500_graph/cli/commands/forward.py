@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from bins500_graph.base.errors import Bins500Error
+from bins500_graph.base.files import sha256_in_background
 from bins500_graph.io import run_folder
 from bins500_graph.calibration.file import calibration_from_dict, load_calibration
 from bins500_graph.cli.reference_options import reference_summary
@@ -68,10 +69,11 @@ def run(recording: Path, config: Path | None, calib: Path | None, model: str, no
     timer = run_folder.StageTimer()
     overrides = {"strapdown": {"method": method, "imu_rate_hz": imu_rate}, "filter": {"model": model, "tune": tune}}
     with timer("read"):
+        digest = sha256_in_background(recording)  # on another core while the recording is read
         rec, cfg, cal = load_inputs(recording, config, calib, overrides)
         if reference is not None:
             rec = reference.attach(rec)
-        rec_block = run_folder.recording_block(recording, rec)
+        rec_block = run_folder.recording_block(recording, rec, sha256=digest())
     with timer("tune"):
         cfg, tune_block = apply_tune(rec, cfg, cal)
     common = {"config": cfg, "calibration_file": str(calib) if calib else "factory snapshot", "tune": tune_block,
