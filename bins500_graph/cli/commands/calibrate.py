@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import logging
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -96,17 +97,27 @@ def run(recording: Path, calib: Path, output: Path, config: Path | None, force: 
         notes="bins500 calibrate: factory calibration composed with the observable corrections of the "
               "smoother (docs/calibration-output.md)")
 
-    def _save_forward(fwd):
-        with timer("write"):
-            fwd.save(out)
+    def _timed_save(fwd) -> float:
+        t = time.perf_counter()
+        fwd.save(out)
+        return time.perf_counter() - t
 
-    t_pipeline = time.perf_counter()
-    run_ = calibrate(rec, factory, cfg, provenance=provenance, on_forward=_save_forward)
-    t_pipeline = time.perf_counter() - t_pipeline
+    # the forward tables are written by a thread while the smoother runs (pyarrow encodes without the GIL)
+    writer = ThreadPoolExecutor(max_workers=1, thread_name_prefix="bins500-write")
+    saving = []
+    try:
+        t_pipeline = time.perf_counter()
+        run_ = calibrate(rec, factory, cfg, provenance=provenance,
+                         on_forward=lambda fwd: saving.append(writer.submit(_timed_save, fwd)))
+        t_pipeline = time.perf_counter() - t_pipeline
+        write_s = sum(f.result() for f in saving)
+    finally:
+        writer.shutdown(wait=True)
     for stage in ("prefilter", "forward", "smoother", "posterior"):
         timer.add(stage, run_.timing_s.get(stage, 0.0))
     # the rest of the pipeline's wall time: the observability gate and the refined calibration composed
-    timer.add("calibrate", max(t_pipeline - sum(run_.timing_s.values()) - timer.stages.get("write", 0.0), 0.0))
+    timer.add("calibrate", max(t_pipeline - sum(run_.timing_s.values()), 0.0))
+    timer.add("write", write_s)  # beside the smoother, not after it
 
     with timer("write"):
         run_.smoothed.save(out)
