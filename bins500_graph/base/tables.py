@@ -94,13 +94,16 @@ class InstallationMeta:
     vehicle's reference point relative to the IMU origin, IMU axes: the point of a land vehicle whose lateral
     and vertical velocities vanish (the rear-axle centre on the road), where the wheel speed is measured;
     None when unknown (the non-holonomic constraint then takes the IMU origin with a sigma widened by the
-    angular rate, ``docs/land-vehicle-aiding.md``).
+    angular rate, ``docs/land-vehicle-aiding.md``).  ``gnss_vel_window_s`` [s]: the receiver's velocity is the mean
+    velocity over this window centred on its epoch (0: the velocity at the epoch), the GNSS velocity
+    measurement model of the filter and the smoother (:mod:`bins500_graph.prefilter.velocity_window`).
     """
 
     R_vb: np.ndarray = field(default_factory=lambda: np.eye(3))
     lever_imu_to_ant_b: np.ndarray = field(default_factory=lambda: np.zeros(3))
     vehicle: str = "unknown"
     lever_imu_to_vehicle_ref_b: np.ndarray | None = None
+    gnss_vel_window_s: float = 0.0
 
     def __post_init__(self):
         if self.vehicle not in VEHICLES:

@@ -179,6 +179,7 @@ class GnssSettings:
     pos_sd_floor_m: float
     vel_sd_floor_mps: float
     vel_sd_default_mps: float | None  # where the receiver gives no velocity sigma; None: by fix type
+    vel_window_s: float | None  # the velocity is the mean over this window [s] (prefilter.velocity_window); None: the installation's
     max_gap_s: float  # longer without a used GNSS update: mode ins_autonomous
 
     @classmethod
@@ -188,6 +189,7 @@ class GnssSettings:
                    vel_sd_scale=float(g["vel_sd_scale"]), pos_sd_floor_m=float(g["pos_sd_floor_m"]),
                    vel_sd_floor_mps=float(g["vel_sd_floor_mps"]), vel_sd_default_mps=(None if g["vel_sd_default_mps"] is None
                                                      else float(g["vel_sd_default_mps"])),
+                   vel_window_s=None if g.get("vel_window_s") is None else float(g["vel_window_s"]),
                    max_gap_s=float(g["max_gap_s"]))
 
 

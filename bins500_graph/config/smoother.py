@@ -108,6 +108,8 @@ class SmootherGnssSettings:
     robust_kernel : str  ``huber``, ``cauchy`` or ``none``
     robust_threshold : float  kernel threshold on the whitened residual
     omega_window_s : float  span of the increments averaged for the body rate at an epoch [s]
+    vel_window_s : float or None  the receiver's velocity is the mean over this window about its epoch [s]
+        (:mod:`bins500_graph.prefilter.velocity_window`); None: the installation's ``gnss_vel_window_s``
     """
 
     use_position: bool
@@ -121,6 +123,7 @@ class SmootherGnssSettings:
     robust_kernel: str
     robust_threshold: float
     omega_window_s: float
+    vel_window_s: float | None = None
 
 
 @dataclass(frozen=True)

@@ -52,7 +52,7 @@ from bins500_graph.filter.clock import ClockSensitivity
 from bins500_graph.filter.ekf import ConsistencyMonitor, RobustUpdater
 from bins500_graph.filter.gaps import GapCrossing
 from bins500_graph.filter.initialise import initialise
-from bins500_graph.filter.inputs import RunContext, gnss_inputs, imu_arrays, imu_for_run
+from bins500_graph.filter.inputs import RunContext, gnss_inputs, imu_arrays, imu_for_run, velocity_at_epoch
 from bins500_graph.filter.phi.model import PhiModel
 from bins500_graph.filter.protocol import ErrorModel, GnssPosition, GnssVelocity
 from bins500_graph.filter.recovery import Protection, check_finite
@@ -61,6 +61,7 @@ from bins500_graph.filter.sensors import sensor_prior_sd
 from bins500_graph.filter.update import Recorder, update
 from bins500_graph.filter.wander17.model import Wander17Model
 from bins500_graph.prefilter.stage import CleanImu
+from bins500_graph.prefilter.velocity_window import vel_window_s
 
 log = logging.getLogger(__name__)
 
@@ -283,6 +284,7 @@ def navigate(model: ErrorModel, ctx: RunContext, updater: RobustUpdater, monitor
     per sample)."""
     t, g, st = model.t, ctx.gnss, ctx.settings
     gs = st.gnss
+    window_s = vel_window_s(gs.vel_window_s, ctx.rec.meta.installation)
     if state is None:
         state = NavState.start(model, ctx, updater, t_nav_start)
     epochs, used_times, clock, gaps = state.epochs, state.used_times, state.clock, state.gaps
@@ -335,7 +337,8 @@ def navigate(model: ErrorModel, ctx: RunContext, updater: RobustUpdater, monitor
                 used |= update(model, updater, monitor, ctx.recorder, tg, fix, use_robust, clock)
             if gs.use_velocity and np.all(np.isfinite(g.vel_n[gi])):
                 sd_vel = g.sd_vel_n[gi] * gs.vel_sd_scale  # finite: missing sigmas took the defaults (inputs)
-                fix = GnssVelocity(g.vel_n[gi], np.maximum(sd_vel, gs.vel_sd_floor_mps), g.acc_n[gi], ctx.lever_b)
+                vel = velocity_at_epoch(model, tg, g.vel_n[gi], window_s)  # a window mean: at the epoch
+                fix = GnssVelocity(vel, np.maximum(sd_vel, gs.vel_sd_floor_mps), g.acc_n[gi], ctx.lever_b)
                 used |= update(model, updater, monitor, ctx.recorder, tg, fix, use_robust, clock)
         protection.after_updates(gi)
         if used:

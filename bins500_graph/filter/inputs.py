@@ -18,6 +18,7 @@ import pandas as pd
 from bins500_graph.base import earth
 from bins500_graph.base.errors import Bins500Error
 from bins500_graph.base.tables import FIX_SINGLE, Recording
+from bins500_graph.base.transform import quat_to_R
 from bins500_graph.base.units import DEG_TO_RAD
 from bins500_graph.calibration.model import Calibration
 from bins500_graph.config.filter import FilterSettings, GnssSettings
@@ -25,6 +26,8 @@ from bins500_graph.filter.clock import gnss_acceleration
 from bins500_graph.filter.update import Recorder
 from bins500_graph.io.importers.gnss import GNSS_SIGMA_DEFAULTS
 from bins500_graph.prefilter.stage import CleanImu, clean_imu
+from bins500_graph.prefilter.velocity_window import velocity_window_offset
+from bins500_graph.strapdown.ned import NAV_H, NAV_LAT, NAV_Q
 
 log = logging.getLogger(__name__)
 
@@ -215,6 +218,20 @@ def alignment_point(rec: Recording, gnss: pd.DataFrame, t_end: float) -> tuple[t
     if len(sel) == 0:
         raise Bins500Error("no alignment point: no metadata, truth or GNSS fix during the standstill")
     return (float(np.median(sel["lat"])), float(np.median(sel["lon"])), float(np.median(sel["h"]))), "gnss"
+
+
+def velocity_at_epoch(model, t_s: float, vel_n: np.ndarray, window_s: float) -> np.ndarray:
+    """A GNSS velocity ``vel_n`` (3,) [m/s] that is the mean over ``window_s`` about ``t_s``, brought to the
+    velocity at ``t_s`` with the IMU's velocity change over the window
+    (:func:`~bins500_graph.prefilter.velocity_window.velocity_window_offset`: the model's increments and attitude,
+    normal gravity at its position); ``vel_n`` itself where ``window_s`` is 0."""
+    if window_s <= 0.0:
+        return vel_n
+    nav = model.nav_ned()  # both models' NED state (the 17-state model's attitude is wander-azimuth)
+    g_down = earth.gravity_normal(float(nav[NAV_LAT]), float(nav[NAV_H]))[1]
+    off = velocity_window_offset(model.t, model.dt, model.dv, np.array([t_s]), quat_to_R(nav[NAV_Q]), g_down,
+                                 window_s)[0]
+    return vel_n - off
 
 
 @dataclass

@@ -33,12 +33,13 @@ import gtsam
 
 from bins500_graph.calibration.model import Calibration
 from bins500_graph.config.smoother import BiasProcessSettings, SmootherSettings
-from bins500_graph.base.earth import OMEGA_IE, gravitation_n
+from bins500_graph.base.earth import OMEGA_IE, gravitation_n, gravity_normal
 from bins500_graph.base.errors import Bins500Error
 from bins500_graph.base.tables import (DTHETA_COLUMNS, DV_COLUMNS, GNSS_POS_SD_COLUMNS, GNSS_VEL_SD_COLUMNS,
                                      NAV_COLUMNS, Recording, check_columns)
 from bins500_graph.prefilter.gaps import GAP_ACCEL_MPS2, GAP_RATE_RPS
 from bins500_graph.prefilter.stage import CleanImu
+from bins500_graph.prefilter.velocity_window import vel_window_s, velocity_window_offset
 from bins500_graph.smoother.batch import FactorBatch
 from bins500_graph.smoother.calibration_state import CalibrationState
 from bins500_graph.smoother.factors.bias_factor import bias_process, make_bias_factor
@@ -419,6 +420,12 @@ def build_graph(rec: Recording, imu: CleanImu, initial: pd.DataFrame, settings: 
         cum_th = np.concatenate([np.zeros((1, 3)), np.cumsum(dth, axis=0)])
         cum_dt = np.concatenate([[0.0], np.cumsum(dt)])
         epoch_of = np.flatnonzero(use)  # the rec.gnss row of each fix in use
+        # a velocity that is a window mean, brought to its epoch with the IMU (prefilter.velocity_window; as the filter)
+        window_s = vel_window_s(g_cfg.vel_window_s, rec.meta.installation)
+        if window_s > 0.0:
+            R_nb_g = np.einsum("kji,kjl->kil", Rg, R_eb[kf_of])  # R_ne R_eb at the epoch's keyframe
+            vel_gn = vel_gn - velocity_window_offset(t, dt, dv, t_gnss, R_nb_g, gravity_normal(lat_g, h_g)[1],
+                                                     window_s)
         for e in range(len(gsel)):
             k = int(kf_of[e])
             off = float(t_gnss[e] - t_kf[k])

@@ -29,6 +29,13 @@ time:
   # -100 ms to -25 ms and the forward 15 s outage metric from 4.41 to 3.76 m (tuned noise; -0.275 s: 3.72 m,
   # -0.185 s: 3.98 m); uncertain by about 30 ms (docs/real-data.md, section 1)
   imu_time_offset_s: -0.245
+  # the .pos velocity is a mean over the receiver's 0.25 s epoch interval (it lags its positions by 0.128 s,
+  # half the interval); resampled at the position epochs by the importer it is the mean over the two
+  # intervals about the epoch: 0.5 s.  The filter and the smoother compare it with their velocity through the
+  # IMU's velocity change over that window (bins500_graph/prefilter/velocity_window.py): on this drive the velocity
+  # innovation RMS falls from 6.6 to 4.6 cm/s and the updates rejected at the strongest shocks are gone
+  # (docs/real-data.md, section 1, session 7)
+  gnss_vel_window_s: 0.5
 height:
   # the .pos heights are above mean sea level; h_ellipsoid = H_msl + N
   reference: msl

@@ -87,6 +87,11 @@ gnss:
   vel_sd_floor_mps: 0.005
   vel_sd_default_mps: null           # where the receiver gives a velocity but no sigma; null: the
                                      # documented defaults by fix type (docs/importers.md), as for positions
+  vel_window_s: null                 # the receiver's velocity is the mean velocity over this window about
+                                     # its epoch [s]: the update compares it with the filter's velocity
+                                     # through the IMU's velocity change over the window
+                                     # (prefilter/velocity_window.py); null: the installation's
+                                     # time.gnss_vel_window_s (0 where it has none: the velocity at the epoch)
   max_gap_s: 2.5                     # longer without a used GNSS update: mode ins_autonomous
 nhc:                                 # non-holonomic constraint of land vehicles (docs/land-vehicle-aiding.md):
                                      # the vehicle reference point's lateral and vertical velocities are zero

@@ -46,6 +46,9 @@ gnss:
   robust_kernel: huber               # huber, cauchy or none
   robust_threshold: 3.0              # kernel threshold on the whitened residual
   omega_window_s: 0.02               # increments averaged for omega_eb_b at an epoch [s]
+  vel_window_s: null                 # the receiver's velocity is the mean over this window [s], as
+                                     # filter.gnss (prefilter/velocity_window.py); null: the installation's
+                                     # time.gnss_vel_window_s
 alignment:
   fine_s: null                       # end of the stationary alignment from the start [s]; null = meta
   zero_velocity: true                # zero-velocity factor at each keyframe of the standstill

@@ -14,7 +14,8 @@ with the unit in every key (``calib/installations/*.yaml``; ``docs/importers.md`
       imu: [0.0, 0.0, -0.65]
       gnss_antenna: [0.0, -0.05, -0.65]
       vehicle_ref: [-1.3, 0.0, 0.0]            # optional: the rear-axle centre on the road
-    time: {imu_time_offset_s: -0.125}          # added to every IMU time stamp
+    time: {imu_time_offset_s: -0.125,          # added to every IMU time stamp
+           gnss_vel_window_s: 0.5}             # optional: the GNSS velocity is the mean over this window
     height: {reference: msl, geoid_undulation_m: -17.0}
 
 Mounting convention.  Each ``*_rpy_deg`` triple ``[roll, pitch, yaw]`` is the z-y-x Euler triple of
@@ -82,7 +83,7 @@ _SENSOR_KEYS = ("model", "serial", "gnss_receiver")
 _MOUNT_KEYS = ("rpy_deg", "boresight_rpy_deg")
 _LEVER_KEYS = ("imu", "gnss_antenna")
 _LEVER_OPTIONAL_KEYS = ("vehicle_ref",)
-_TIME_KEYS = ("imu_time_offset_s",)
+_TIME_KEYS = ("imu_time_offset_s", "gnss_vel_window_s")
 _HEIGHT_KEYS = ("reference", "geoid_undulation_m")
 HEIGHT_REFERENCES = ("ellipsoid", "msl")
 
@@ -122,6 +123,8 @@ class Installation:
         The vehicle reference point (rear-axle centre) relative to the IMU origin, IMU axes; None: unknown.
     imu_time_offset_s : float [s]
         Added to every IMU time stamp.
+    gnss_vel_window_s : float [s]
+        The GNSS velocity is the mean velocity over this window centred on its epoch (0: at the epoch).
     height : HeightSpec
     sensor : dict
         ``model``, ``serial``, ``gnss_receiver`` (strings) where given.
@@ -135,6 +138,7 @@ class Installation:
     lever_imu_to_ant_b: np.ndarray = field(default_factory=lambda: np.zeros(3))
     lever_imu_to_vehicle_ref_b: np.ndarray | None = None
     imu_time_offset_s: float = 0.0
+    gnss_vel_window_s: float = 0.0
     height: HeightSpec = field(default_factory=HeightSpec)
     sensor: dict[str, str] = field(default_factory=dict)
     vehicle: str = "unknown"
@@ -148,7 +152,8 @@ class Installation:
         return InstallationMeta(R_vb=np.array(self.R_vb, dtype=float),
                                 lever_imu_to_ant_b=np.array(self.lever_imu_to_ant_b, dtype=float),
                                 vehicle=self.vehicle,
-                                lever_imu_to_vehicle_ref_b=None if ref is None else np.array(ref, dtype=float))
+                                lever_imu_to_vehicle_ref_b=None if ref is None else np.array(ref, dtype=float),
+                                gnss_vel_window_s=float(self.gnss_vel_window_s))
 
     def sensor_meta(self, imu_rate_hz: float, output: str, *, default_model: str = "unknown",
                     default_serial: str = "unknown", default_receiver: str = "unknown") -> SensorMeta:
@@ -163,7 +168,8 @@ class Installation:
         return {"path": self.path, "sha256": self.sha256, "content": copy.deepcopy(self.content),
                 "R_vb": np.asarray(self.R_vb).round(12).tolist(),
                 "lever_imu_to_ant_b_m": np.asarray(self.lever_imu_to_ant_b).round(12).tolist(),
-                "imu_time_offset_s": self.imu_time_offset_s, "vehicle": self.vehicle,
+                "imu_time_offset_s": self.imu_time_offset_s, "gnss_vel_window_s": self.gnss_vel_window_s,
+                "vehicle": self.vehicle,
                 "lever_imu_to_vehicle_ref_b_m": (None if self.lever_imu_to_vehicle_ref_b is None else
                                                  np.asarray(self.lever_imu_to_vehicle_ref_b).round(12).tolist()),
                 "height_reference": self.height.reference,
@@ -315,17 +321,21 @@ def installation_from_dict(content: Mapping[str, Any], path=None) -> Installatio
         if lever is not None and np.linalg.norm(lever) > 50.0:
             fail(f"{name} lever arm of {np.linalg.norm(lever):.1f} m is implausible (units are metres)", path)
 
-    offset_s = 0.0
+    offset_s = vel_window_s = 0.0
     if "time" in content:
         time_section = check_keys(content["time"], _TIME_KEYS, "time", path)
         if "imu_time_offset_s" in time_section:
             offset_s = number(time_section["imu_time_offset_s"], "time.imu_time_offset_s", path)
+        if "gnss_vel_window_s" in time_section:
+            vel_window_s = number(time_section["gnss_vel_window_s"], "time.gnss_vel_window_s", path)
+            if not 0.0 <= vel_window_s <= 5.0:
+                fail(f"time.gnss_vel_window_s = {vel_window_s:g} s is outside [0, 5] s", path)
 
     height = HeightSpec()
     if "height" in content:
         height = parse_height(content["height"], "height", path)
     return Installation(R_vb=R_vb, lever_imu_to_ant_b=lever_b, lever_imu_to_vehicle_ref_b=ref_b,
-                        imu_time_offset_s=offset_s,
+                        imu_time_offset_s=offset_s, gnss_vel_window_s=vel_window_s,
                         height=height, sensor=sensor, vehicle=str(vehicle), content=copy.deepcopy(dict(content)),
                         path=None if path is None else os.fspath(path))
 

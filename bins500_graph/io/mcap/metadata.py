@@ -68,7 +68,8 @@ def meta_records(rec: Recording, statistics: dict[str, Any]) -> list[tuple[str, 
     installation = {"R_vb": np.asarray(inst.R_vb, dtype=float),
                     "lever_imu_to_ant_b_m": np.asarray(inst.lever_imu_to_ant_b, dtype=float),
                     "vehicle": inst.vehicle,
-                    "lever_imu_to_vehicle_ref_b_m": None if ref is None else np.asarray(ref, dtype=float)}
+                    "lever_imu_to_vehicle_ref_b_m": None if ref is None else np.asarray(ref, dtype=float),
+                    "gnss_vel_window_s": float(inst.gnss_vel_window_s)}
     recording = {"t0_ns": int(meta.t0_ns), "time_system": meta.time_system,
                  "height_reference": meta.height_reference, "gnss_rate_hz": meta.gnss_rate_hz}
     records = [("bins500", {"format": FORMAT_NAME, "format_version": str(FORMAT_VERSION),
@@ -127,7 +128,8 @@ def meta_from_records(records: dict[str, dict[str, str]], path) -> RecordingMeta
         installation = InstallationMeta(
             R_vb=np.asarray(inst["R_vb"], dtype=float).reshape(3, 3),
             lever_imu_to_ant_b=np.asarray(inst["lever_imu_to_ant_b_m"], dtype=float).reshape(3),
-            vehicle=vehicle, lever_imu_to_vehicle_ref_b=None if ref is None else np.asarray(ref, dtype=float).reshape(3))
+            vehicle=vehicle, lever_imu_to_vehicle_ref_b=None if ref is None else np.asarray(ref, dtype=float).reshape(3),
+            gnss_vel_window_s=float(inst.get("gnss_vel_window_s", 0.0)))
     except (KeyError, TypeError, ValueError, Bins500Error) as exc:
         raise Bins500Error(f"corrupt 'installation' metadata record ({exc})", path) from None
     return RecordingMeta(
