@@ -148,3 +148,25 @@ def test_tune_auto_keeps_every_velocity_at_the_shocks_with_the_window_stated():
     rec, _ = bumpy_drive(0.5)
     rej = apply_tune(rec, cfg)[1]["rejections"]
     assert rej["gnss_updates"] > 900 and rej["gnss_rejected"] == 0 and rej["reinit"] == 0
+
+
+def test_smoother_takes_the_same_window():
+    """The smoother's GNSS velocity factors take the same model (``smoother.gnss.vel_window_s``, default the
+    installation's): on the bumpy drive its largest whitened velocity residual falls from 9.5 to 4.0 and the
+    count above 3 from 66 to 27 of 716 (measured; bounds with margin)."""
+    from bins500_graph.config import load_config
+    from bins500_graph.filter.forward import run_forward
+    from bins500_graph.prefilter.stage import clean_imu
+    from bins500_graph.smoother import smooth
+    from bins500_graph.smoother.initial import forward_initial
+
+    cfg = load_config(None)
+    worst, over = [], []
+    for w in (0.0, 0.5):
+        rec, _ = bumpy_drive(w)
+        imu = clean_imu(rec, None, cfg)
+        res = smooth(rec, imu, forward_initial(run_forward(rec, cfg, imu=imu)), cfg)
+        n = np.linalg.norm(res.residuals["gnss_velocity"], axis=1)
+        worst.append(n.max())
+        over.append(int(np.sum(n > 3.0)))
+    assert worst[1] < 0.6 * worst[0] and over[1] < 0.6 * over[0]
