@@ -8,6 +8,7 @@ import math
 
 import numpy as np
 import pytest
+from scipy.stats import chi2
 
 from bins500_graph.base.earth import OMEGA_IE, gravity_normal
 from bins500_graph.base.units import DPH_TO_RPS, MG_TO_MPS2
@@ -228,3 +229,33 @@ def test_tune_accepts_every_consistent_fix_and_rejects_a_bad_one(rtk_like_drives
     assert rej["gnss_jumps_t_s"][0] == pytest.approx(t_bad)  # the step out (and back, the next epoch)
     assert rej["gnss_rejected"] == 1 and rej["rejected_after_gnss_jump"] == 1
     assert rej["rejected_filter_inconsistent"] == 0 and rej["reinit"] == 0
+
+
+def test_tune_classifies_a_fix_its_own_velocities_dispute(rtk_like_drives):
+    """The rtklib drive's fix at 492.5 s, at reduced size: an excursion of the solution (here the heights of
+    three consecutive fixes 3, 6, 3 m low under a stated 1 m: no horizontal step, so no jump) is rejected by
+    the tuned filter at its centre, and the GNSS table alone disputes that fix (its offset from the track
+    its velocities integrate, 6.8 m down, NIS 45.7 against the 0.999 quantile 16.3): classified
+    ``rejected_gnss_inconsistent`` with its evidence, none left to the filter.  On the consistent drive (the
+    simulator's sigmas are the true ones) the check is not optimistic: median NIS 1.76 against the
+    chi-square(3) median 2.37, none beyond the limit (the rtklib drive, whose stated sigmas are generous: 0.26)."""
+    import dataclasses
+
+    from bins500_graph.cli.commands.tuning import apply_tune
+    from bins500_graph.io.importers.gnss import doppler_track_check
+
+    clean, _, _ = rtk_like_drives
+    g = clean.gnss.copy()
+    i = int(np.argmin(np.abs(g.index.to_numpy() - 150.0)))
+    col = g.columns.get_loc("h")
+    for j, drop in ((i - 1, 3.0), (i, 6.0), (i + 1, 3.0)):
+        g.iloc[j, col] -= drop
+    rej = apply_tune(dataclasses.replace(clean, gnss=g), load_config(None, {"filter.tune": "auto"}))[1]["rejections"]
+    assert rej["gnss_jumps_t_s"] == [] and rej["rejected_after_gnss_jump"] == 0
+    assert rej["rejected_gnss_inconsistent"] == rej["gnss_rejected"] >= 1
+    assert rej["rejected_filter_inconsistent"] == 0 and rej["reinit"] == 0
+    assert float(g.index[i]) in rej["rejected_gnss_inconsistent_t_s"]
+    ev = [e for e in rej["evidence"] if e["t_s"] == pytest.approx(float(g.index[i]))][0]
+    assert ev["class"] == "gnss_inconsistent" and ev["nis"] > rej["track_nis_limit"] and ev["dev_ned_m"][2] > 4.0
+    nis = np.array([c["nis"] for c in doppler_track_check(clean.gnss, clean.gnss.index[10:-10])])
+    assert 0.5 < np.nanmedian(nis) < chi2.median(3) and np.nanmax(nis) < rej["track_nis_limit"]

@@ -20,8 +20,13 @@ Two steps, both recorded in the ``tune`` block of ``summary.json``:
    fixes' inconsistency, not the filter's, and does not count against the lock.
 4. The rejected GNSS updates of the chosen pass (the run's own: the same configuration) are classified
    in the ``tune`` block's ``rejections``: within :data:`JUMP_WINDOW_S` after a jump of the solution
-   (the fixes are inconsistent; the gate is right to hold them off until it re-initialises), or otherwise
-   (the filter was inconsistent: its covariance did not cover its error).
+   (the fixes are inconsistent; the gate is right to hold them off until it re-initialises); a rejected
+   position fix that its own velocities dispute, from the GNSS table alone
+   (:func:`bins500_graph.io.importers.gnss.doppler_track_check`: the fix against the track its velocities
+   integrate, referenced to the fixes 4-8 epochs away, beyond the chi-square(3) quantile of
+   ``filter.robust.gate_inflate_prob`` under the stated sigmas: an excursion of the solution too short or
+   too smooth to be a jump); or otherwise (the filter was inconsistent: its covariance did not cover its
+   error).  Every rejection not after a jump lists that check as its evidence (``evidence``).
 """
 
 from __future__ import annotations
@@ -36,7 +41,7 @@ from scipy.special import chdtri  # scipy.stats costs half a second to import
 
 from bins500_graph.base.errors import Bins500Error
 from bins500_graph.filter.forward import run_forward
-from bins500_graph.io.importers.gnss import align_velocity, position_jumps
+from bins500_graph.io.importers.gnss import align_velocity, doppler_track_check, position_jumps
 from bins500_graph.prefilter.stage import clean_imu
 
 log = logging.getLogger(__name__)
@@ -85,29 +90,46 @@ def _after(t: np.ndarray, jumps: np.ndarray, window_s: float) -> np.ndarray:
     return (i >= 0) & (t - jumps[np.maximum(i, 0)] <= window_s)
 
 
-def classify_rejections(result, jumps: np.ndarray) -> dict[str, Any]:
+def classify_rejections(result, jumps: np.ndarray, gnss_table=None, inflate_prob: float = 0.999) -> dict[str, Any]:
     """Step 4 of the module docstring on a forward result: rejected GNSS updates after a jump of the
-    solution (the fixes' inconsistency) and otherwise (the filter's), the jumps, the re-initialisations."""
+    solution, position fixes their own velocities dispute (with ``gnss_table``, the recording's GNSS table;
+    beyond the chi-square(3) ``inflate_prob`` quantile), and otherwise (the filter's), the jumps, the
+    re-initialisations and the evidence of each rejection not after a jump."""
     inn = result.innovations
     gnss = inn[inn["kind"].astype(str).str.startswith("gnss")]
     rej = gnss[gnss["status"].astype(str) == "rejected"]
-    by_jump = _after(rej["t_s"].to_numpy(float), jumps, JUMP_WINDOW_S)
+    t_rej = rej["t_s"].to_numpy(float)
+    by_jump = _after(t_rej, jumps, JUMP_WINDOW_S)
+    is_pos = rej["kind"].astype(str).to_numpy() == "gnss_pos"
+    by_track = np.zeros(len(rej), bool)
+    evidence: list[dict] = []
+    if gnss_table is not None and len(gnss_table) and (~by_jump).any():
+        checks = doppler_track_check(gnss_table, t_rej[~by_jump])
+        limit = float(chdtri(3.0, 1.0 - inflate_prob))
+        for i, c in zip(np.flatnonzero(~by_jump), checks):
+            by_track[i] = is_pos[i] and np.isfinite(c["nis"]) and c["nis"] > limit
+            evidence.append({**c, "t_s": round(float(t_rej[i]), 3), "kind": str(rej["kind"].iloc[i]),
+                             "class": "gnss_inconsistent" if by_track[i] else "filter_inconsistent"})
+    other = ~by_jump & ~by_track
     events = result.info.get("reinit", [])
     ev_jump = _after(np.array([e["t_from_s"] for e in events], float), jumps, 0.5)
     return {"gnss_updates": len(gnss), "gnss_rejected": len(rej),
-            "rejected_after_gnss_jump": int(by_jump.sum()), "rejected_filter_inconsistent": int((~by_jump).sum()),
-            "rejected_filter_inconsistent_t_s": [round(float(t), 3)
-                                                 for t in rej["t_s"].to_numpy(float)[~by_jump][:20]],
+            "rejected_after_gnss_jump": int(by_jump.sum()),
+            "rejected_gnss_inconsistent": int(by_track.sum()),
+            "rejected_gnss_inconsistent_t_s": [round(float(t), 3) for t in t_rej[by_track][:20]],
+            "rejected_filter_inconsistent": int(other.sum()),
+            "rejected_filter_inconsistent_t_s": [round(float(t), 3) for t in t_rej[other][:20]],
             "gnss_jumps_t_s": [round(float(t), 3) for t in jumps[:20]],
             "reinit": len(events), "reinit_after_gnss_jump": int(ev_jump.sum()),
-            "window_s": JUMP_WINDOW_S}
+            "window_s": JUMP_WINDOW_S, "track_nis_limit": round(float(chdtri(3.0, 1.0 - inflate_prob)), 2),
+            "evidence": evidence[:20]}
 
 
 def _pass(rec, cfg, calibration, s: float, jumps: np.ndarray) -> dict[str, Any]:
     """One forward pass with the white noise x ``s``: median NIS ratio, re-initialisations, rejections."""
     res = run_forward(rec, _scaled(cfg, s), calibration)
     r = median_nis_ratio(res)
-    c = classify_rejections(res, jumps)
+    c = classify_rejections(res, jumps, getattr(rec, "gnss", None), float(cfg["filter"]["robust"]["gate_inflate_prob"]))
     out = {"scale": s, "median_nis_ratio": r, "reinit": c["reinit"],
            "reinit_after_gnss_jump": c["reinit_after_gnss_jump"], "gnss_rejected": c["gnss_rejected"],
            "gnss_updates": c["gnss_updates"], "rejections": c}

@@ -299,6 +299,53 @@ def position_jumps(gnss: pd.DataFrame, *, reject_prob: float = JUMP_PROB) -> np.
     return t[1:][tested & (nis > -2.0 * np.log1p(-reject_prob))]  # chi-square(2): P(> x) = exp(-x / 2)
 
 
+def doppler_track_check(gnss: pd.DataFrame, t_s, *, exclude_epochs: int = 3, reference_epochs: int = 8) -> list[dict]:
+    """How each fix at ``t_s`` agrees with the track its own velocities integrate, from the GNSS table alone
+    (the evidence listed for a rejected fix that is not after a jump, :func:`position_jumps`).
+
+    The track ``D`` is the trapezoid integral of the logged velocities (NED, the table's own start); the
+    fix's offset ``p - D`` is compared with the median offset of the fixes more than ``exclude_epochs`` and
+    at most ``reference_epochs`` median intervals away on either side (0.75-2 s at 4 Hz: an excursion of
+    the solution of up to ``exclude_epochs`` fixes about the fix does not move that reference).  Its variance: the fix's stated sigma, the reference median's (1.2533^2 sd^2 / n), and the
+    integrated velocity noise over the mean distance to the references (``sd_v^2 dt |dt_ref|``, the stated
+    velocity sigmas).  Returns per fix ``{"t_s", "dev_ned_m", "nis", "dof", "sd_ratio"}`` (``sd_ratio``: the
+    fix's stated position sigma over the drive's median, the receiver's own view of the fix); an empty dict
+    of values (NaN) where the fix has no velocity or references.  A velocity that lags its positions is
+    aligned first, as in :func:`position_jumps`.
+    """
+    t_q = np.atleast_1d(np.asarray(t_s, float))
+    if len(gnss) < 3 or not set(GNSS_VEL_COLUMNS) <= set(gnss.columns) or not len(t_q):
+        return []
+    gnss = align_velocity(gnss, quiet=True)[0]
+    t = gnss.index.to_numpy(float)
+    h = gnss["h"].to_numpy(float)
+    pos = np.column_stack([_local_ne(gnss), -(h - h[0])])
+    vel = gnss[list(GNSS_VEL_COLUMNS)].to_numpy(float)
+    sd_p = gnss[list(GNSS_POS_SD_COLUMNS)].to_numpy(float)
+    sd_v = gnss[list(GNSS_VEL_SD_COLUMNS)].to_numpy(float)
+    dt = np.diff(t)
+    track = np.vstack([np.zeros(3), np.cumsum(0.5 * (vel[1:] + vel[:-1]) * dt[:, None], axis=0)])
+    off = pos - track  # NaN from the first row without a velocity on: those fixes have no track
+    step = float(np.median(dt))
+    sd_med = np.nanmedian(sd_p, axis=0)
+    out = []
+    near, far = (exclude_epochs + 0.5) * step, (reference_epochs + 0.5) * step
+    for tq in t_q:  # a few rejected fixes, each over its own window
+        k = int(np.argmin(np.abs(t - tq)))
+        lo, hi = np.searchsorted(t, t[k] - far, "left"), np.searchsorted(t, t[k] + far, "right")
+        j = np.arange(lo, hi)
+        j = j[(np.abs(t[j] - t[k]) > near) & np.isfinite(off[j]).all(axis=1)]
+        row = {"t_s": round(float(t[k]), 3), "dev_ned_m": [float("nan")] * 3, "nis": float("nan"), "dof": 3,
+               "sd_ratio": round(float(np.nanmax(sd_p[k] / sd_med)), 3)}
+        if len(j) >= 2 and np.isfinite(off[k]).all():
+            dev = off[k] - np.median(off[j], axis=0)
+            var = (sd_p[k] ** 2 + 1.2533 ** 2 * np.median(sd_p[j], axis=0) ** 2 / len(j)
+                   + np.nanmedian(sd_v[j], axis=0) ** 2 * step * float(np.mean(np.abs(t[j] - t[k]))))
+            row.update(dev_ned_m=[round(float(x), 4) for x in dev], nis=round(float(np.sum(dev ** 2 / var)), 2))
+        out.append(row)
+    return out
+
+
 def align_velocity(gnss: pd.DataFrame, *, path=None, what: str = "GNSS",
                    quiet: bool = False) -> tuple[pd.DataFrame, list[dict]]:
     """Resample a lagging velocity at the position epochs (step 4 of the module docstring); ``quiet``:
@@ -393,4 +440,5 @@ def velocity_from_speed_course(speed_mps: np.ndarray, course_rad: np.ndarray,
 
 __all__ = ["GNSS_SIGMA_DEFAULTS", "SPEED_COURSE_VEL_D_SD_MPS", "SPEED_UNITS", "repair_gnss", "drop_no_fix",
            "reduce_sample_and_hold", "fill_default_sigmas", "velocity_lag", "align_velocity", "position_jumps",
+           "doppler_track_check",
            "velocity_from_speed_course", "hold_runs", "is_sample_and_hold", "repair"]
