@@ -130,24 +130,35 @@ def bumpy_drive(window_s: float):
     return dataclasses.replace(rec, gnss=g, meta=dataclasses.replace(rec.meta, installation=inst)), bursts
 
 
-def test_tune_auto_keeps_every_velocity_at_the_shocks_with_the_window_stated():
+def test_tune_auto_keeps_every_velocity_at_the_shocks_with_the_window_stated_or_identified():
     """Issue 16, the rtklib case at reduced size: the same drive and GNSS data, the default configuration plus
-    ``--tune auto``.  With the velocity taken for the velocity at its epoch, the tuned filter rejects updates
-    in the bursts (all counted as the filter's inconsistency, 25 measured); with the installation stating the
-    0.5 s window the filter compares like with like and rejects none, nor re-initialises."""
+    ``--tune auto``.  With the velocity taken for the velocity at its epoch (``filter.gnss.vel_window_s: 0``),
+    the tuned filter rejects updates in the bursts (all counted as the filter's inconsistency, 25 measured);
+    with the installation stating the 0.5 s window the filter compares like with like and rejects none, nor
+    re-initialises; with nothing stated the tune identifies the 0.5 s window from the velocity innovations
+    (step 5 of ``cli.commands.tuning``) and rejects none."""
     from bins500_graph.cli.commands.tuning import apply_tune
     from bins500_graph.config import load_config
 
     cfg = load_config(None, {"filter.tune": "auto"})
     rec, bursts = bumpy_drive(0.0)
-    rej = apply_tune(rec, cfg)[1]["rejections"]
+    rej = apply_tune(rec, load_config(None, {"filter.tune": "auto", "filter.gnss.vel_window_s": 0.0}))[1]["rejections"]
     t_rej = np.array(rej["rejected_filter_inconsistent_t_s"])
     assert rej["rejected_filter_inconsistent"] >= 10 and rej["rejected_after_gnss_jump"] == 0
     in_burst = np.any((t_rej[:, None] >= bursts[None, :] - 0.3) & (t_rej[:, None] <= bursts[None, :] + 2.0), axis=1)
     assert in_burst.all()  # the rejections are the bursts'
     rec, _ = bumpy_drive(0.5)
-    rej = apply_tune(rec, cfg)[1]["rejections"]
+    tuned, block = apply_tune(rec, cfg)
+    rej = block["rejections"]
     assert rej["gnss_updates"] > 900 and rej["gnss_rejected"] == 0 and rej["reinit"] == 0
+    assert "velocity_window" not in block and tuned["filter"]["gnss"]["vel_window_s"] is None  # stated: not fitted
+    rec, _ = bumpy_drive(0.0)
+    tuned, block = apply_tune(rec, cfg)
+    fit = block["velocity_window"]
+    assert fit["window_s"] == pytest.approx(0.5) and fit["rms_mps"]["0"] > 1.25 * fit["rms_mps"]["0.5"]
+    assert tuned["filter"]["gnss"]["vel_window_s"] == tuned["smoother"]["gnss"]["vel_window_s"] == pytest.approx(0.5)
+    rej = block["rejections"]
+    assert rej["gnss_rejected"] == 0 and rej["reinit"] == 0
 
 
 def test_smoother_takes_the_same_window():

@@ -223,6 +223,7 @@ def test_tune_accepts_every_consistent_fix_and_rejects_a_bad_one(rtk_like_drives
     _, block = apply_tune(clean, cfg)
     rej = block["rejections"]
     assert rej["gnss_updates"] > 200 and rej["gnss_rejected"] == 0 and rej["reinit"] == 0
+    assert block["velocity_window"]["window_s"] == 0.0  # the simulator's velocity is the one at its epoch
     assert rej["gnss_jumps_t_s"] == []
     _, block = apply_tune(bad, cfg)
     rej = block["rejections"]

@@ -27,6 +27,14 @@ Two steps, both recorded in the ``tune`` block of ``summary.json``:
    ``filter.robust.gate_inflate_prob`` under the stated sigmas: an excursion of the solution too short or
    too smooth to be a jump); or otherwise (the filter was inconsistent: its covariance did not cover its
    error).  Every rejection not after a jump lists that check as its evidence (``evidence``).
+5. A GNSS velocity that is a mean over a window (:mod:`bins500_graph.prefilter.velocity_window`) where neither
+   the configuration nor the installation states one: on the chosen pass, the velocity innovations are
+   seen through windows of 1 and 2 median GNSS intervals (an interval mean; an interval mean resampled
+   between two log rows by the velocity-lag repair) with the IMU's velocity change over the window; the
+   window whose innovation RMS is at least :data:`~bins500_graph.io.importers.gnss.LAG_MIN_RMS_RATIO` times
+   below the velocity-at-the-epoch one (the lag repair's criterion) is taken for the filter and the smoother
+   (``filter.gnss.vel_window_s``, ``smoother.gnss.vel_window_s``), and the lock check of step 3 runs again
+   from the chosen scale with it (its pass is the one reported).
 """
 
 from __future__ import annotations
@@ -41,8 +49,11 @@ from scipy.special import chdtri  # scipy.stats costs half a second to import
 
 from bins500_graph.base.errors import Bins500Error
 from bins500_graph.filter.forward import run_forward
-from bins500_graph.io.importers.gnss import align_velocity, doppler_track_check, position_jumps
+from bins500_graph.base.earth import gravity_normal
+from bins500_graph.base.transform import rpy_to_R
+from bins500_graph.io.importers.gnss import LAG_MIN_RMS_RATIO, align_velocity, doppler_track_check, position_jumps
 from bins500_graph.prefilter.stage import clean_imu
+from bins500_graph.prefilter.velocity_window import vel_window_s, velocity_window_offset
 
 log = logging.getLogger(__name__)
 
@@ -53,6 +64,8 @@ LOCK_GRID = (3.0, 10.0, 30.0)
 #: this long after it, is the jump's (the protection re-initialises after 8 rejections: 2 s at 4 Hz)
 JUMP_WINDOW_S = 3.0
 NOISE_KEYS = ("gyro_arw_deg_rth", "accel_vrw_mps_rth")
+#: candidate windows of a GNSS velocity in median GNSS intervals (step 5 of the module docstring)
+WINDOW_INTERVALS = (1.0, 2.0)
 
 
 def check_tune(tune: str | None) -> None:
@@ -132,7 +145,7 @@ def _pass(rec, cfg, calibration, s: float, jumps: np.ndarray) -> dict[str, Any]:
     c = classify_rejections(res, jumps, getattr(rec, "gnss", None), float(cfg["filter"]["robust"]["gate_inflate_prob"]))
     out = {"scale": s, "median_nis_ratio": r, "reinit": c["reinit"],
            "reinit_after_gnss_jump": c["reinit_after_gnss_jump"], "gnss_rejected": c["gnss_rejected"],
-           "gnss_updates": c["gnss_updates"], "rejections": c}
+           "gnss_updates": c["gnss_updates"], "rejections": c, "_result": res}
     log.info("--tune auto: noise x%g: median NIS / chi2 median %.3g, %d re-initialisations (%d after a jump of the "
              "GNSS solution), %d of %d GNSS updates rejected", s, r, out["reinit"], out["reinit_after_gnss_jump"],
              out["gnss_rejected"], out["gnss_updates"])
@@ -168,8 +181,11 @@ def motion_noise_scale(rec, cfg: Mapping[str, Any], calibration=None) -> tuple[f
         r = passes[-1]["median_nis_ratio"]
         if np.isfinite(r) and r <= 1.0:
             break
-    s = _median_scale(passes)
-    done = {p["scale"]: p for p in passes}
+    return _lock(rec, cfg, calibration, _median_scale(passes), jumps, passes, {p["scale"]: p for p in passes})
+
+
+def _lock(rec, cfg, calibration, s: float, jumps: np.ndarray, passes: list[dict], done: dict) -> tuple[float, list[dict]]:
+    """Step 3 of the module docstring from scale ``s`` (``done``: the passes of this configuration by scale)."""
     for cand in [s] + [g for g in LOCK_GRID if g > s]:
         if cand not in done:
             done[cand] = _pass(rec, cfg, calibration, cand, jumps)
@@ -179,6 +195,33 @@ def motion_noise_scale(rec, cfg: Mapping[str, Any], calibration=None) -> tuple[f
             return cand, passes
     log.warning("--tune auto: the forward filter re-initialised at every noise scale up to x%g", LOCK_GRID[-1])
     return LOCK_GRID[-1], passes
+
+
+def velocity_window_fit(result, imu, gnss) -> dict[str, Any] | None:
+    """Step 5 of the module docstring on a forward ``result``: ``{"rms_mps": {window: RMS}, "window_s"}``
+    (``window_s`` 0: no window fits clearly better), None without velocity updates."""
+    inn = result.innovations
+    vel = inn[inn["kind"].astype(str) == "gnss_vel"]
+    z = vel[["z_0", "z_1", "z_2"]].to_numpy(float)
+    ok = np.isfinite(z).all(axis=1)
+    tr = result.trajectory
+    if ok.sum() < 10 or len(tr) < 2 or len(gnss) < 3:
+        return None
+    tg, z = vel["t_s"].to_numpy(float)[ok], z[ok]
+    tt = tr.index.to_numpy(float)
+    k = np.clip(np.searchsorted(tt, tg), 1, len(tt) - 1)
+    k = np.where(np.abs(tt[k - 1] - tg) < np.abs(tt[k] - tg), k - 1, k)  # the output row at the epoch
+    R_nb = rpy_to_R(*(tr[c].to_numpy(float)[k] for c in ("roll", "pitch", "heading")))
+    g_down = gravity_normal(tr["lat"].to_numpy(float)[k], tr["h"].to_numpy(float)[k])[1]
+    t, dt, _, dv = imu.arrays()
+    step = float(np.median(np.diff(gnss.index.to_numpy(float))))
+    rms = {0.0: float(np.sqrt(np.mean(np.sum(z ** 2, axis=1))))}
+    for m in WINDOW_INTERVALS:
+        off = velocity_window_offset(t, dt, dv, tg, R_nb, g_down, m * step)
+        rms[m * step] = float(np.sqrt(np.mean(np.sum((z + off) ** 2, axis=1))))
+    best = min(rms, key=rms.get)
+    chosen = best if best > 0.0 and rms[0.0] >= LAG_MIN_RMS_RATIO * rms[best] else 0.0
+    return {"rms_mps": {f"{w:.3g}": round(v, 5) for w, v in rms.items()}, "window_s": chosen}
 
 
 def apply_tune(rec, cfg: Mapping[str, Any], calibration=None) -> tuple[dict[str, Any], dict[str, Any] | None]:
@@ -191,7 +234,8 @@ def apply_tune(rec, cfg: Mapping[str, Any], calibration=None) -> tuple[dict[str,
         return dict(cfg), None
     from bins500_graph.identify.tune import auto_tune
 
-    tuned, block = auto_tune(rec, clean_imu(rec, calibration, cfg), cfg)
+    imu = clean_imu(rec, calibration, cfg)
+    tuned, block = auto_tune(rec, imu, cfg)
     if block["status"] != "tuned" or rec.gnss is None or not len(rec.gnss):
         return tuned, block
     lagging = align_velocity(rec.gnss, quiet=True)[1]
@@ -201,7 +245,30 @@ def apply_tune(rec, cfg: Mapping[str, Any], calibration=None) -> tuple[dict[str,
         log.warning("--tune auto: %s: not repaired in this recording; import it again (docs/importers.md)", msg)
     s, passes = motion_noise_scale(rec, tuned, calibration)
     chosen = next(p for p in passes if p["scale"] == s)
+    stated = cfg["filter"]["gnss"].get("vel_window_s")
+    if stated is None and vel_window_s(None, rec.meta.installation) == 0.0:
+        fit = velocity_window_fit(chosen["_result"], imu, rec.gnss)
+        if fit is not None:
+            block["velocity_window"] = fit
+        if fit is not None and fit["window_s"] > 0.0:
+            tuned = copy.deepcopy(dict(tuned))
+            for section in ("filter", "smoother"):
+                tuned[section]["gnss"]["vel_window_s"] = fit["window_s"]
+                block["identified"][f"{section}.gnss.vel_window_s"] = {"configured": None,
+                                                                        "identified": fit["window_s"]}
+            block["reasons"].append(f"GNSS velocity a mean over {fit['window_s']:.3g} s (velocity innovation RMS "
+                                    f"{fit['rms_mps']['0']:.3g} m/s at the epoch, "
+                                    f"{min(fit['rms_mps'].values()):.3g} m/s through the window)")
+            log.info("--tune auto: %s", block["reasons"][-1])
+            jumps = position_jumps(rec.gnss)
+            windowed: list[dict] = []
+            s, windowed = _lock(rec, tuned, calibration, s, jumps, windowed, {})
+            for p in windowed:
+                p["vel_window_s"] = fit["window_s"]
+            passes += windowed
+            chosen = next(p for p in windowed if p["scale"] == s)
     for p in passes:
+        p.pop("_result", None)
         if p is not chosen:
             p.pop("rejections")
     block["motion"] = {"rule": "white noise x s >= 1 so that the median GNSS NIS equals the chi-square median "
