@@ -29,8 +29,8 @@ velocity-lag repair.
 References
 ----------
 Groves, P. D. (2013). *Principles of GNSS, Inertial, and Multisensor Integrated Navigation Systems*, 2nd ed.,
-sections 9.2.7 (Doppler and carrier-derived velocity: a mean over the interval) and chapter 14
-(INS/GNSS integration: measurement timing).
+chapters 9 (GNSS velocity from Doppler and carrier-phase measurements) and 14 (INS/GNSS integration:
+measurement timing).
 """
 
 from __future__ import annotations
