@@ -230,3 +230,22 @@ def test_nonfinite_part_names_the_part():
     assert nonfinite_part(m) == "covariance"
     m.nav[7] = -np.inf
     assert nonfinite_part(m) == "navigation state"
+
+
+def test_compensation_inverse_is_lapacks_to_a_few_ulps():
+    """``Compensation.inverses`` (the adjugate of ``I + E`` in Python floats, filter.sensors.inverse_3x3) against
+    numpy's LAPACK inverse, for IMU-sized scale and misalignment errors up to a MEMS unit's 2 % / 1 deg and for a
+    badly scaled matrix; a singular ``I + E`` gives non-finite elements, not a silent number."""
+    from bins500_graph.filter.sensors import inverse_3x3
+
+    rng = np.random.default_rng(5)
+    worst = 0.0
+    for scale in (1e-6, 1e-4, 2e-2):
+        for _ in range(300):
+            E = rng.normal(0.0, scale, (3, 3))
+            ref = np.linalg.inv(np.eye(3) + E)
+            worst = max(worst, float(np.max(np.abs(inverse_3x3(E) - ref))))
+    assert worst <= 8 * np.finfo(float).eps, worst  # elements near 1: a few ulps
+    E = np.diag([1e3, -0.5, 2.0]) + 1e-3
+    np.testing.assert_allclose(inverse_3x3(E), np.linalg.inv(np.eye(3) + E), rtol=1e-12, atol=1e-15)
+    assert not np.all(np.isfinite(inverse_3x3(-np.eye(3))))

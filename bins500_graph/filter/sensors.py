@@ -26,6 +26,7 @@ Titterton, D., Weston, J. (2004), section 12.3.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -189,8 +190,8 @@ class Compensation:
         return np.asarray(lever_recorded_b, float) + self.ref_lever
 
     def inverses(self) -> tuple[np.ndarray, np.ndarray]:
-        """``(A_g, A_a) = ((I + E_g)^-1, (I + E_a)^-1)`` (3, 3) for the kernels."""
-        return np.linalg.inv(np.eye(3) + self.E_g), np.linalg.inv(np.eye(3) + self.E_a)
+        """``(A_g, A_a) = ((I + E_g)^-1, (I + E_a)^-1)`` (3, 3) for the kernels (:func:`inverse_3x3`)."""
+        return inverse_3x3(self.E_g), inverse_3x3(self.E_a)
 
     def vector(self) -> np.ndarray:
         """bg(3), ba(3), sg(3), sa(3), mg(6), ma(6), mount(2), odometer scale(1), reference lever(3) in SI
@@ -226,6 +227,24 @@ class Compensation:
             self.odo_scale = float(self.odo_scale + dx[lay["odo"]][0])
         if lay.has("lever"):
             self.ref_lever = self.ref_lever + dx[lay["lever"]]
+
+
+def inverse_3x3(E: np.ndarray) -> np.ndarray:
+    """``(I + E)^-1`` (3, 3) by the adjugate over the determinant, in Python floats.
+
+    The forward filter needs both triads' inverse before every propagation chunk (at every aiding epoch):
+    ``numpy.linalg.inv`` spent 7-8 % of the forward filter there (its per-call machinery, measured with
+    py-spy on the 1200 s demo calibration drive); this is a few microseconds.  For the small scale and
+    misalignment errors ``E`` of an IMU it agrees with LAPACK's inverse to a few ulps
+    (tests/test_filter_sensors.py); a singular ``I + E`` gives non-finite elements."""
+    (a, b, c), (d, e, f), (g, h, i) = E.tolist()
+    a, e, i = a + 1.0, e + 1.0, i + 1.0
+    A, B, C = e * i - f * h, f * g - d * i, d * h - e * g  # cofactors of the first row
+    det = a * A + b * B + c * C
+    r = 1.0 / det if det != 0.0 else math.inf
+    return np.array([[A * r, (c * h - b * i) * r, (b * f - c * e) * r],
+                     [B * r, (a * i - c * g) * r, (c * d - a * f) * r],
+                     [C * r, (b * g - a * h) * r, (a * e - b * d) * r]])
 
 
 @njit(cache=True)
