@@ -249,3 +249,20 @@ def test_compensation_inverse_is_lapacks_to_a_few_ulps():
     E = np.diag([1e3, -0.5, 2.0]) + 1e-3
     np.testing.assert_allclose(inverse_3x3(E), np.linalg.inv(np.eye(3) + E), rtol=1e-12, atol=1e-15)
     assert not np.all(np.isfinite(inverse_3x3(-np.eye(3))))
+
+
+def test_clock_sensitivity_propagation_is_the_third_order_series():
+    """``ClockSensitivity.propagate`` (Horner, thin products) is ``(I + A + A^2/2 + A^3/6) sig`` with ``A = F dt``."""
+    from bins500_graph.filter.clock import ClockSensitivity
+
+    rng = np.random.default_rng(8)
+    n = 33
+    F = rng.normal(0.0, 0.3, (n, n))
+    clock = ClockSensitivity(n, 0.0)
+    clock.sig = rng.normal(size=(n, 2))
+    sig0 = clock.sig.copy()
+    clock.propagate(F, 1.0)
+    clock.propagate(F, 1.25)
+    A = F * 0.25
+    expected = (np.eye(n) + A + A @ A / 2.0 + A @ A @ A / 6.0) @ sig0
+    np.testing.assert_allclose(clock.sig, expected, rtol=1e-12, atol=1e-12 * np.abs(expected).max())

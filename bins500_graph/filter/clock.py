@@ -45,14 +45,15 @@ class ClockSensitivity:
         self.t_ref = float(t_ref)
         self.t_prev: float | None = None
         self.rows: list[tuple] = []
-        self.eye = np.eye(n)
 
     def propagate(self, F: np.ndarray, t_s: float) -> None:
         """Carry the state sensitivity to epoch ``t_s`` [s] with the continuous-time ``F`` (n, n)."""
         if self.t_prev is not None and t_s > self.t_prev:
+            # (I + A + A^2 / 2 + A^3 / 6) sig by products with the (n, 2) sensitivity only (Horner): three thin
+            # products instead of two n x n ones
             A = F * (t_s - self.t_prev)
-            A2 = A @ A
-            self.sig = (self.eye + A + 0.5 * A2 + A2 @ A / 6.0) @ self.sig
+            sig = self.sig
+            self.sig = sig + A @ (sig + 0.5 * (A @ (sig + (A @ sig) / 3.0)))
         self.t_prev = t_s
 
     def update(self, H, outcome, u, t_s, z, S_diag) -> None:
