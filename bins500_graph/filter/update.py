@@ -30,6 +30,11 @@ INNOVATION_COLUMNS = ("t_s", "kind", "nis", "dof", "status", "inflation", "nu_0"
                       "z_0", "z_1", "z_2", "sd_z_0", "sd_z_1", "sd_z_2", "ln_det_s")
 
 
+_NU = ("nu_0", "nu_1", "nu_2")  # the innovation table's per-component columns
+_Z = ("z_0", "z_1", "z_2")
+_SD_Z = ("sd_z_0", "sd_z_1", "sd_z_2")
+
+
 class Recorder:
     """Collects one row per measurement update attempt (:data:`INNOVATION_COLUMNS`) and the flag rows
     of events the run itself decides (re-initialisations, repairs of its inputs: :meth:`flag`)."""
@@ -47,14 +52,15 @@ class Recorder:
     def innovation(self, t_s, kind, outcome, z, S_diag, ln_det_s=float("nan")):
         row = {"t_s": t_s, "kind": kind, "nis": outcome.nis, "dof": outcome.dof, "status": outcome.status,
                "inflation": outcome.inflation}
-        m = len(z)
-        zs = [float(z[i]) for i in range(m)]
-        ss = [float(S_diag[i]) for i in range(m)]
+        m = min(len(z), 3)
+        zs = z[:m].tolist()
+        ss = S_diag[:m].tolist()
+        nan = np.nan
         for i in range(3):  # the normalised innovation z_i / sqrt(S_ii)
-            row[f"nu_{i}"] = zs[i] / math.sqrt(max(ss[i], 1e-300)) if i < m else np.nan
+            row[_NU[i]] = zs[i] / math.sqrt(max(ss[i], 1e-300)) if i < m else nan
         for i in range(3):  # raw innovation [m or m/s] and its sigma sqrt(S_ii) (the clock diagnostic)
-            row[f"z_{i}"] = zs[i] if i < m else np.nan
-            row[f"sd_z_{i}"] = math.sqrt(max(ss[i], 0.0)) if i < m else np.nan
+            row[_Z[i]] = zs[i] if i < m else nan
+            row[_SD_Z[i]] = math.sqrt(max(ss[i], 0.0)) if i < m else nan
         row["ln_det_s"] = float(ln_det_s)  # ln det of the nominal S (the Gaussian likelihood of the innovation)
         self.innov.append(row)
 
