@@ -369,7 +369,7 @@ def test_unknown_reference_point_is_estimated(drive_factory):
 
 @pytest.mark.parametrize("name", sorted(ERROR_MODELS))
 def test_no_gnss_fix_is_dropped_behind_a_constraint_epoch(drive_factory, name):
-    """The constraint epochs run at 2 Hz from the first GNSS update on; a receiver whose clock runs slow against
+    """The constraint epochs run at ``rate_hz`` (2 Hz when this was found) from the first GNSS update on; a receiver whose clock runs slow against
     the IMU's (here 0.1 ppm, the n380's SystemTov maps to GPS time at -18.3 ppm) puts every fix a little after
     one of them, on the same IMU sample.  The driver took the constraint there and then skipped the fix as
     "already reached": on the n380 drives every fix after the alignment (forward 0.2 -> 91.6 m), on the rtklib
@@ -412,6 +412,31 @@ def test_a_second_fix_on_the_same_imu_sample_is_counted_and_warned(drive_factory
         res = run_forward(doubled, {"filter": {"nhc": {"enabled": False}}})
     assert res.info["gnss_epochs_skipped"] == 1
     assert "1 GNSS fixes fell on the IMU sample of an earlier fix" in caplog.text
+
+
+def test_correlation_time_widens_the_constraint_sigma_by_the_independent_updates(drive_factory):
+    """``filter.nhc.correlation_time_s`` tau: a violation correlated over tau gives one independent value per
+    2 tau, so updates ``dt`` apart carry the sigma ``sd sqrt(max(1, 2 tau / dt))`` (the information per second
+    of updates ``2 tau`` apart, whatever the rate).  Checked on the factor and on the innovation sigmas the
+    filter records: sqrt(S) >= sqrt(R) for every constraint update, so at 10 Hz with tau 0.25 s no sigma is
+    below 0.1 sqrt(5) m/s, while without tau they are (the covariance part of S is a few cm/s)."""
+    from bins500_graph.config import load_config
+    from bins500_graph.config.filter import NhcSettings
+    from bins500_graph.filter.forward import run_forward
+
+    n = FilterSettings.from_config(load_config(overrides={"filter": {"nhc": {"correlation_time_s": 0.25}}})).nhc
+    assert isinstance(n, NhcSettings)
+    assert n.sd_scale(0.1) == pytest.approx(np.sqrt(5.0)) and n.sd_scale(0.5) == 1.0 and n.sd_scale(1.0) == 1.0
+    assert dataclasses.replace(n, correlation_time_s=0.0).sd_scale(0.01) == 1.0
+    rec = drive_factory("demo", duration_s=150.0, align_s=30.0, imu_rate_hz=100.0, sensor="mems", seed=1)
+    sd_min = {}
+    for tau in (0.0, 0.25):
+        res = run_forward(rec, {"filter": {"nhc": {"rate_hz": 10.0, "correlation_time_s": tau}}})
+        nhc = res.innovations[res.innovations["kind"] == "nhc"]
+        assert len(nhc) > 500
+        sd_min[tau] = float(nhc[["sd_z_0", "sd_z_1"]].to_numpy(float).min())
+    assert sd_min[0.25] >= 0.1 * np.sqrt(5.0) * (1 - 1e-9), sd_min
+    assert sd_min[0.0] < 0.15, sd_min
 
 
 def test_n380_stoplight_drive_with_the_constraint_keeps_every_fix():

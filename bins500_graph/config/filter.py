@@ -26,6 +26,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any, Mapping
 
+import numpy as np
+
 from bins500_graph.base.errors import Bins500Error
 from bins500_graph.base.units import (ARCSEC_TO_RAD, DEG_RTH_TO_RAD_RTS, DEG_TO_RAD, DPH_TO_RPS, MG_TO_MPS2,
                                       MPS_RTH_TO_MPS_RTS, PPM_TO_UNIT)
@@ -247,6 +249,7 @@ class NhcSettings:
     rate_hz: float  # updates per second [Hz]
     sd_lateral_mps: float
     sd_vertical_mps: float
+    correlation_time_s: float  # of the violations; 0: white [s]
     unknown_ref_lever_m: float  # reference point unknown: the prior sigma of its lever states, or the sigma
     # widened by |omega x| this lever [m] without them
     reference_point_states: bool  # reference point unknown: its lever arm as three states
@@ -259,10 +262,18 @@ class NhcSettings:
     mount_sd_rad: float  # their prior sigma [rad]
     mount_diffusion_rad_per_rts: float  # their random walk [rad/sqrt(s)]
 
+    def sd_scale(self, interval_s: float) -> float:
+        """The factor on both sigmas for updates ``interval_s`` [s] apart: ``sqrt(max(1, 2 tau / interval))``
+        (a violation correlated over ``tau`` gives one independent value per ``2 tau``)."""
+        if self.correlation_time_s <= 0.0 or interval_s <= 0.0:
+            return 1.0
+        return float(np.sqrt(max(1.0, 2.0 * self.correlation_time_s / interval_s)))
+
     @classmethod
     def from_section(cls, n: Mapping[str, Any]) -> "NhcSettings":
         return cls(enabled=switch(n["enabled"]), rate_hz=float(n["rate_hz"]), sd_lateral_mps=float(n["sd_lateral_mps"]),
-                   sd_vertical_mps=float(n["sd_vertical_mps"]), unknown_ref_lever_m=float(n["unknown_ref_lever_m"]),
+                   sd_vertical_mps=float(n["sd_vertical_mps"]), correlation_time_s=float(n["correlation_time_s"]),
+                   unknown_ref_lever_m=float(n["unknown_ref_lever_m"]),
                    reference_point_states=bool(n["reference_point_states"]),
                    min_speed_mps=float(n["min_speed_mps"]), min_distance_m=float(n["min_distance_m"]),
                    max_yaw_rate_rps=n["max_yaw_rate_dps"] * DEG_TO_RAD,

@@ -15,7 +15,8 @@ sensitivity).  A new measurement kind gets epochs by adding a kind code and its 
     zero lateral and vertical velocity of the vehicle reference point, through the mounting estimate and
     the lever arm ``lever_imu_to_vehicle_ref_b`` (unknown: estimated as the ``lever`` states, prior sigma
     ``unknown_ref_lever_m``; with ``reference_point_states`` off the IMU origin with the sigma widened by
-    ``|omega| unknown_ref_lever_m``); physical gates before the robust gate: slower than
+    ``|omega| unknown_ref_lever_m``; both sigmas widened by ``sqrt(max(1, 2 correlation_time_s rate_hz))``,
+    :meth:`~bins500_graph.config.filter.NhcSettings.sd_scale`); physical gates before the robust gate: slower than
     ``min_speed_mps``, the first ``min_distance_m``, reversing, a yaw rate or centripetal acceleration
     beyond a skid's;
 ``odometer`` (the table's samples, at most ``rate_hz``)
@@ -226,7 +227,7 @@ class LandAiding:
         if gate is not None:
             self._count(f"nhc_gated_{gate}")
             return False
-        sd = np.array([n.sd_lateral_mps, n.sd_vertical_mps])
+        sd = np.array([n.sd_lateral_mps, n.sd_vertical_mps]) * n.sd_scale(1.0 / n.rate_hz)
         if not self.ref_known and not self.lever_states:
             sd = np.hypot(sd, float(np.linalg.norm(omega_b)) * n.unknown_ref_lever_m)
         used = update(model, updater, monitor, recorder, t_s, NonHolonomic(self.R_vb, self.lever_b, omega_b, sd),

@@ -8,7 +8,8 @@
     centripetal acceleration below a skid's), where ``filter.nhc.enabled`` is ``on`` or ``auto`` and the
     recording's vehicle is ``land``: zero lateral and vertical velocity of the reference point
     (:func:`~bins500_graph.smoother.factors.land_factors.make_land_velocity_factor`, Huber-robust with the
-    GNSS factors' threshold);
+    GNSS factors' threshold; the filter's sigmas widened by ``filter.nhc.correlation_time_s`` at the keyframe
+    spacing, :meth:`~bins500_graph.config.filter.NhcSettings.sd_scale`);
 ``odometer``
     at each keyframe within half an odometer interval of a wheel-speed sample (where the filter's
     ``odometer.enabled`` is ``on``, or ``auto`` and the recording has the table);
@@ -125,8 +126,10 @@ def add_land_factors(add: Callable[[Any, str], int], rec: Recording, imu: CleanI
         moving &= dist >= fn.min_distance_m
         moving &= np.abs(yaw_rate) <= fn.max_yaw_rate_rps
         moving &= np.abs(w_v[:, 0] * yaw_rate) <= fn.max_lateral_accel_mps2
+        # the keyframes' spacing (half the two adjacent intervals) sets the widening of correlated violations
+        spacing = np.gradient(t_kf) if len(t_kf) > 1 else np.zeros(len(t_kf))
         for k in np.flatnonzero(moving):
-            sd = np.array([fn.sd_lateral_mps, fn.sd_vertical_mps])
+            sd = np.array([fn.sd_lateral_mps, fn.sd_vertical_mps]) * fn.sd_scale(float(spacing[k]))
             if not ref_known:
                 lever_unc = fn.unknown_ref_lever_m if lever_sd is None else lever_sd
                 sd = np.hypot(sd, float(np.linalg.norm(omega_ib[k])) * lever_unc)

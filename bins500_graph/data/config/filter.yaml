@@ -96,12 +96,23 @@ gnss:
 nhc:                                 # non-holonomic constraint of land vehicles (docs/land-vehicle-aiding.md):
                                      # the vehicle reference point's lateral and vertical velocities are zero
   enabled: auto                      # auto: where the recording's installation.vehicle is land; true; false
-  rate_hz: 2.0                       # updates per second, between GNSS epochs and through GNSS outages [Hz]:
-                                     # the constraint's errors (slip, suspension, residual mounting) are
-                                     # correlated over seconds, so faster updates would be over-confident
-                                     # (and cost 0.7 ms each: 10 Hz made the demo's forward run 3.5x slower)
+  rate_hz: 2.0                       # updates per second, between GNSS epochs and through GNSS outages [Hz].
+                                     # Measured (session 7, docs/land-vehicle-aiding.md "Update rate"): 5 Hz
+                                     # is consistent and better on the rtklib drive (15 s outages 10.88 ->
+                                     # 7.70 m at 2x its datasheet noise, tuned 3.76 -> 3.42 m) and the
+                                     # simulated land drives, but the forward gains more than the smoother
+                                     # (keyframes 1 s): issue 5's smoothed <= 0.25 forward fails on
+                                     # tests/test_evaluate_smoothed.py (0.085 / 0.336 m = 0.254); kept at 2
   sd_lateral_mps: 0.1                # 1-sigma of the lateral velocity (tyre slip, vibration) [m/s]
   sd_vertical_mps: 0.1               # 1-sigma of the vertical velocity (suspension, road) [m/s]
+  correlation_time_s: 0.1            # correlation time of those violations [s]; 0: white.  Updates closer
+                                     # than 2 tau are not independent: each sigma is widened by
+                                     # sqrt(max(1, 2 tau rate)) (the filter at rate_hz, the smoother at its
+                                     # keyframe spacing), so that faster updates add no information.  0.1 s:
+                                     # the smallest that keeps the rtklib drive's --tune auto run consistent
+                                     # (10 Hz white: 3 RTK fixes rejected at 465.75-466.25 s, the constraint
+                                     # pulling the filter off at 11.7 m/s; 0.1 s or 5 Hz: none), and the
+                                     # heave/pitch mode of a car body (1-1.5 Hz: 1 / (2 pi f) = 0.1-0.16 s)
   unknown_ref_lever_m: 2.0           # reference point unknown: the prior 1-sigma of its lever-arm states
                                      # (reference_point_states), else the IMU origin with the sigmas widened
                                      # by |omega x| this lever (e.g. 0.5 m/s at 15 deg/s) [m]
@@ -173,6 +184,7 @@ _schema:
   robust.reinit_sensor_sd_factor: {min: 1.0}
   nhc.enabled: {type: switch, choices: [auto, true, false]}
   nhc.rate_hz: {min: 0.0}
+  nhc.correlation_time_s: {min: 0.0}
   odometer.enabled: {type: switch, choices: [auto, true, false]}
   odometer.rate_hz: {min: 0.0}
   standstill.rate_hz: {min: 0.0}
