@@ -11,8 +11,13 @@ smoother) call from Python, each with the one signature those calls have (the ar
 recording read from MCAP).  Kernels called only from other kernels are compiled inside their callers.
 Nothing is simulated or run: each entry is ``dispatcher.compile(signature)``, the kernels spread over
 the machine's cores (``--workers``; one process each, numba compiles one function at a time per
-process), largest first.  ``tests/test_warmup.py`` runs the demo's commands on a short drive and checks
-that every signature they dispatch is in the table, so the table cannot fall behind the code silently.
+process), largest first.  On Linux the worker processes are forked after this process has compiled
+:func:`_slice_assignments`: numba's slice assignment from an array carries a shape-mismatch error whose
+message formatting (numba's string support) costs about 3.5 s of CPU to compile, once per process and
+uncached (numba's own helpers are not cached, only the kernels that link them), and every worker needs it;
+compiled once before the fork, the workers inherit it (no kernel's code changes: each links the same helper).
+``tests/test_warmup.py`` runs the demo's commands on a short drive and checks that every signature they
+dispatch is in the table, so the table cannot fall behind the code silently.
 ``--check`` afterwards runs that short drive here and reports how many kernels it still had to compile
 (0 when the table is complete).  ``--all`` adds the bins500-17 error model (``forward --model bins500-17``).
 
@@ -36,7 +41,8 @@ import tempfile
 import time
 from pathlib import Path
 
-from numba import types as nt
+import numpy as np
+from numba import njit, types as nt
 
 # argument types: C-contiguous arrays (``r``: read-only, as a recording read from MCAP hands them over)
 F1, F2, F3 = (nt.Array(nt.float64, n, "C") for n in (1, 2, 3))
@@ -45,37 +51,38 @@ I1, I2 = nt.Array(nt.int64, 1, "C"), nt.Array(nt.int64, 2, "C")
 B1 = nt.Array(nt.boolean, 1, "C")
 i8, f8, b1 = nt.int64, nt.float64, nt.boolean
 
-#: (model, module under bins500_graph, function, argument types, compile CPU [s] measured cold: the order)
+#: (model, module under bins500_graph, function, argument types, compile CPU [s] measured cold in a forked worker:
+#: the order; phi: session 7, loaded 2-core machine, mean of two warm-ups)
 KERNELS: tuple[tuple[str, str, str, tuple, float], ...] = (
-    ("phi", "smoother.batch", "_imu_rows", (I1, F3, F2, F2, F2, F1, F3, F2, F2, F3, F1, F2, F2, F3, F1, b1), 12.2),
+    ("phi", "smoother.batch", "_imu_rows", (I1, F3, F2, F2, F2, F1, F3, F2, F2, F3, F1, F2, F2, F3, F1, b1), 11.7),
     ("phi", "filter.phi.kernels", "propagate_segment",
      (F1, F2, F2, F2, F2, F1r, i8, i8, F2, F1, F2, F1, F2, F2, I1, I2, I2, F1, i8, i8, F1, F2, F2, F2, F2, i8, I1,
-      F2, F2, i8), 10.9),
-    ("phi", "smoother.preintegration", "_preintegrate_kernel", (F1r, F2, F2, I1, I1, I1, I1, f8, f8, b1), 8.2),
-    ("phi", "smoother.covariance", "_factor_kernel", (F3, F3, F3, f8), 2.5),
-    ("phi", "prefilter.spikes", "spikes_two_sided", (F1, F1, B1, I1, F1, F1, i8, f8, i8, b1, I1, F1), 2.3),
-    ("phi", "smoother.batch", "_gnss_rows", (I1, F3, F2, F2, F2, F3, b1), 2.1),
-    ("phi", "smoother.batch", "_land_rows", (I1, F3, F2, F2, F2, F1, F3, i8), 1.5),
-    ("phi", "prefilter.predictor", "residuals_and_blocks", (F1, B1, I1, F1, i8, i8), 1.7),
-    ("phi", "smoother.covariance", "_marginal_kernel", (F3, F3), 1.0),
-    ("phi", "smoother.covariance", "_chain_solve_kernel", (F3, F3, F2), 0.7),
-    ("phi", "prefilter.calibrate", "calibrate_triad", (F2, F1, F1, F1r, F1r, F1r, F1r, F2r), 0.6),
-    ("phi", "smoother.covariance", "_blocks_from_jacobian", (I1, I1, F1, i8, i8), 0.4),
-    ("phi", "smoother.batch", "_csr_rows", (I1, i8, i8, i8, F3, I1, I1, F1, i8, i8), 0.4),
-    ("phi", "filter.phi.error_model", "fill_Qc", (F2, I1, I2, I2, F1), 0.35),
+      F2, F2, i8), 8.6),
+    ("phi", "smoother.preintegration", "_preintegrate_kernel", (F1r, F2, F2, I1, I1, I1, I1, f8, f8, b1), 6.1),
+    ("phi", "smoother.covariance", "_factor_kernel", (F3, F3, F3, f8), 1.8),
+    ("phi", "prefilter.spikes", "spikes_two_sided", (F1, F1, B1, I1, F1, F1, i8, f8, i8, b1, I1, F1), 2.5),
+    ("phi", "smoother.batch", "_gnss_rows", (I1, F3, F2, F2, F2, F3, b1), 0.9),
+    ("phi", "smoother.batch", "_land_rows", (I1, F3, F2, F2, F2, F1, F3, i8), 1.0),
+    ("phi", "prefilter.predictor", "residuals_and_blocks", (F1, B1, I1, F1, i8, i8), 1.4),
+    ("phi", "smoother.covariance", "_marginal_kernel", (F3, F3), 1.15),
+    ("phi", "smoother.covariance", "_chain_solve_kernel", (F3, F3, F2), 0.8),
+    ("phi", "prefilter.calibrate", "calibrate_triad", (F2, F1, F1, F1r, F1r, F1r, F1r, F2r), 0.4),
+    ("phi", "smoother.covariance", "_blocks_from_jacobian", (I1, I1, F1, i8, i8), 0.3),
+    ("phi", "smoother.batch", "_csr_rows", (I1, i8, i8, i8, F3, I1, I1, F1, i8, i8), 0.2),
+    ("phi", "filter.phi.error_model", "fill_Qc", (F2, I1, I2, I2, F1), 0.4),
     ("phi", "prefilter.integrity", "stuck_runs", (F1, i8, F1, i8, f8, f8, I1, I1), 0.2),
-    ("phi", "prefilter.spikes", "tail_count", (F1, F1, i8, f8), 0.1),
-    ("phi", "prefilter.standstill", "window_statistics", (F1r, F2r, F2r, i8), 1.1),
-    ("phi", "filter.phi.measurements", "vehicle_velocity_kernel", (F1, F2, F1, F1, i8, i8, i8, i8, i8), 1.0),
-    ("phi", "filter.kernels", "mounted_R_vb", (F2, f8, f8), 0.2),
-    ("phi", "filter.ekf_kernels", "gated_joseph", (F2, F1, F2, F2, f8, f8, b1, F1, F1), 10.3),
-    ("phi", "filter.phi.kernels", "inject_nav", (F1, F1, i8, i8, i8), 1.1),
-    ("phi", "filter.phi.kernels", "quat_to_R_normalised", (F1,), 0.2),
-    ("phi", "filter.phi.measurements", "gnss_pos_kernel", (F1, F2, F1, f8, f8, f8, f8, F1, i8, i8, i8), 0.8),
-    ("phi", "filter.phi.measurements", "gnss_vel_kernel", (F1, F2, F1, F1, F1, f8, F1, i8, i8, i8, i8), 1.2),
-    ("phi", "filter.ekf_kernels", "nonfinite_code", (F1, F2, F1, F1, F2, F2, F1, F1, f8), 0.3),
-    ("phi", "filter.clock", "sensitivity_step", (F2, F2, F2, F1, f8, b1, F1, f8), 0.8),
-    ("phi", "filter.sensors", "inject_compensation", (F1, F1, F1, F2, F2, F1, F1, f8, I1, I2, I2, i8), 0.5),
+    ("phi", "prefilter.spikes", "tail_count", (F1, F1, i8, f8), 0.15),
+    ("phi", "prefilter.standstill", "window_statistics", (F1r, F2r, F2r, i8), 0.4),
+    ("phi", "filter.phi.measurements", "vehicle_velocity_kernel", (F1, F2, F1, F1, i8, i8, i8, i8, i8), 0.65),
+    ("phi", "filter.kernels", "mounted_R_vb", (F2, f8, f8), 0.3),
+    ("phi", "filter.ekf_kernels", "gated_joseph", (F2, F1, F2, F2, f8, f8, b1, F1, F1), 6.1),
+    ("phi", "filter.phi.kernels", "inject_nav", (F1, F1, i8, i8, i8), 0.2),
+    ("phi", "filter.phi.kernels", "quat_to_R_normalised", (F1,), 0.1),
+    ("phi", "filter.phi.measurements", "gnss_pos_kernel", (F1, F2, F1, f8, f8, f8, f8, F1, i8, i8, i8), 0.3),
+    ("phi", "filter.phi.measurements", "gnss_vel_kernel", (F1, F2, F1, F1, F1, f8, F1, i8, i8, i8, i8), 1.05),
+    ("phi", "filter.ekf_kernels", "nonfinite_code", (F1, F2, F1, F1, F2, F2, F1, F1, f8), 0.1),
+    ("phi", "filter.clock", "sensitivity_step", (F2, F2, F2, F1, f8, b1, F1, f8), 0.5),
+    ("phi", "filter.sensors", "inject_compensation", (F1, F1, F1, F2, F2, F1, F1, f8, I1, I2, I2, i8), 0.6),
     ("bins500-17", "filter.wander17.kernels", "propagate_segment17",
      (F1, F2, F2, F2, F2, F1r, i8, i8, F2, F1, F2, F1, F2, F2, F2, I1, I2, I2, F1, i8, i8, F1, F2, F2, i8, I1, F2,
       F2, i8), 10.0),
@@ -107,6 +114,24 @@ def _compile_one(index: int) -> tuple[int, float, bool]:
     return index, time.process_time() - t0, sum(disp.stats.cache_misses.values()) > misses
 
 
+@njit  # not cached: compiled in the parent so that the forked workers inherit numba's helpers it uses
+def _slice_assignments(a, A, n):
+    """Slice assignments from a 1-D and a 2-D array (numba's shape check and its error message, which every
+    kernel with such an assignment links); the sum of the results."""
+    v = np.zeros(n)
+    v[0:3] = a
+    M = np.zeros((n, n))
+    M[0:3, 0:3] = A
+    return v.sum() + M.sum()
+
+
+def compile_shared_helpers() -> float:
+    """Compile :func:`_slice_assignments` in this process (before forking the workers); CPU seconds."""
+    t0 = time.process_time()
+    _slice_assignments.compile((F1, F2, i8))
+    return time.process_time() - t0
+
+
 def compile_kernels(models: tuple[str, ...] = ("phi",), workers: int | None = None) -> float:
     """Compile the table's kernels of ``models`` over ``workers`` processes; returns the wall time [s]."""
     todo = sorted((i for i, k in enumerate(KERNELS) if k[0] in models), key=lambda i: -KERNELS[i][4])
@@ -114,6 +139,11 @@ def compile_kernels(models: tuple[str, ...] = ("phi",), workers: int | None = No
     clock = time.perf_counter()
     print(f"bins500: compiling {len(todo)} numba kernels once on {workers} process(es) "
           "(later runs load them from the cache)", flush=True)
+    # fork where it is the platform's safe default (Linux); elsewhere spawned workers compile the helpers each
+    fork = workers > 1 and sys.platform.startswith("linux")
+    if fork:
+        print(f"  numba's slice-assignment helpers (shared by the workers): {compile_shared_helpers():.1f} s CPU",
+              flush=True)
 
     def report(n: int, result: tuple[int, float, bool]) -> None:
         i, cpu, compiled = result
@@ -126,7 +156,7 @@ def compile_kernels(models: tuple[str, ...] = ("phi",), workers: int | None = No
         for n, i in enumerate(todo, 1):
             report(n, _compile_one(i))
     else:
-        with multiprocessing.get_context("spawn").Pool(workers) as pool:
+        with multiprocessing.get_context("fork" if fork else "spawn").Pool(workers) as pool:
             for n, result in enumerate(pool.imap_unordered(_compile_one, todo), 1):
                 report(n, result)
     total = time.perf_counter() - clock
