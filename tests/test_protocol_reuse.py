@@ -269,7 +269,7 @@ def test_batched_land_factors_are_gtsams(drive_factory):
 def test_keyframe_integrals_computed_beforehand_are_the_graphs_own(demo_short):
     """``calibrate`` preintegrates in a thread beside the forward filter (smoother.graph.keyframe_integrals):
     the graph built with them is the graph built without (the same IMU factors to the bit), and integrals of
-    other keyframes (another interval) are not used."""
+    other keyframes (another interval) or of other settings (another noise) are not used."""
     from bins500_graph.smoother.graph import build_graph, keyframe_integrals
     from bins500_graph.smoother.initial import forward_initial
 
@@ -282,7 +282,10 @@ def test_keyframe_integrals_computed_beforehand_are_the_graphs_own(demo_short):
     other = keyframe_integrals(rec, imu, dataclasses.replace(st, keyframe_interval_s=2.0 * st.keyframe_interval_s))
     assert len(other.kf_idx) < len(ki.kf_idx)
     fallback = build_graph(rec, imu, init, st, cal, integrals=other)
-    for sg in (given, fallback):
+    noisier = dataclasses.replace(st, noise=dataclasses.replace(st.noise, gyro_arw_rad_rts=3.0 * st.noise.gyro_arw_rad_rts))
+    assert keyframe_integrals(rec, imu, noisier).inputs != ki.inputs  # another noise: not this graph's integrals
+    refused = build_graph(rec, imu, init, st, cal, integrals=keyframe_integrals(rec, imu, noisier))
+    for sg in (given, fallback, refused):
         assert sg.graph.size() == own.graph.size()
         assert sg.graph.error(sg.values) == own.graph.error(own.values)
     imu_factors = [p for p, t in enumerate(own.factor_types) if t == "imu"]

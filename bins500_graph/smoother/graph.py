@@ -261,6 +261,13 @@ class KeyframeIntegrals:
 
     kf_idx: np.ndarray
     pre: Preintegrated
+    inputs: tuple = ()  # :func:`_preintegration_inputs` of the settings it was computed with
+
+
+def _preintegration_inputs(settings: SmootherSettings) -> tuple:
+    """What of the settings the preintegration depends on (besides the keyframes)."""
+    return (settings.calibration_states, tuple(settings.calibration_custom), float(settings.noise.gyro_arw_rad_rts),
+            float(settings.noise.accel_vrw_mps_rts), bool(settings.compensate_rotation))
 
 
 def _keyframes(gnss: pd.DataFrame, boundaries: np.ndarray, settings: SmootherSettings) -> np.ndarray:
@@ -286,7 +293,8 @@ def keyframe_integrals(rec: Recording, imu: CleanImu, settings: SmootherSettings
     """:class:`KeyframeIntegrals` of a drive (what :func:`build_graph` would compute for them)."""
     t, dt, dth, dv = _imu_arrays(imu.imu)
     kf_idx = _keyframes(rec.gnss, np.concatenate([[t[0] - dt[0]], t]), settings)
-    return KeyframeIntegrals(kf_idx, _preintegrate_keyframes(dt, dth, dv, kf_idx, settings))
+    return KeyframeIntegrals(kf_idx, _preintegrate_keyframes(dt, dth, dv, kf_idx, settings),
+                             _preintegration_inputs(settings))
 
 
 def build_graph(rec: Recording, imu: CleanImu, initial: pd.DataFrame, settings: SmootherSettings,
@@ -303,7 +311,7 @@ def build_graph(rec: Recording, imu: CleanImu, initial: pd.DataFrame, settings: 
     calibration : Calibration  the one the prefilter applied (its sigmas are the priors)
     gnss_mask : (n_gnss,) bool ndarray, optional  False = fix removed (outage protocol)
     integrals : KeyframeIntegrals, optional  :func:`keyframe_integrals` of this drive and settings, computed
-        beforehand (used when its keyframes are the ones found here)
+        beforehand (used when its keyframes and the settings it depends on are the ones here)
     """
     t, dt, dth, dv = _imu_arrays(imu.imu)
     boundaries = np.concatenate([[t[0] - dt[0]], t])
@@ -333,7 +341,8 @@ def build_graph(rec: Recording, imu: CleanImu, initial: pd.DataFrame, settings: 
 
     R_eb, p_e, v_e, bias0 = _interp_initial(initial, t_kf)
     cs = CalibrationState.select(settings.calibration_states, settings.calibration_custom)
-    if integrals is not None and np.array_equal(integrals.kf_idx, kf_idx):
+    if (integrals is not None and np.array_equal(integrals.kf_idx, kf_idx)
+            and integrals.inputs == _preintegration_inputs(settings)):
         pre = integrals.pre
     else:
         pre = _preintegrate_keyframes(dt, dth, dv, kf_idx, settings)
