@@ -116,9 +116,9 @@ def classify_rejections(result, jumps: np.ndarray, gnss_table=None, inflate_prob
     is_pos = rej["kind"].astype(str).to_numpy() == "gnss_pos"
     by_track = np.zeros(len(rej), bool)
     evidence: list[dict] = []
+    limit = float(chdtri(3.0, 1.0 - inflate_prob))
     if gnss_table is not None and len(gnss_table) and (~by_jump).any():
         checks = doppler_track_check(gnss_table, t_rej[~by_jump])
-        limit = float(chdtri(3.0, 1.0 - inflate_prob))
         for i, c in zip(np.flatnonzero(~by_jump), checks):
             by_track[i] = is_pos[i] and np.isfinite(c["nis"]) and c["nis"] > limit
             evidence.append({**c, "t_s": round(float(t_rej[i]), 3), "kind": str(rej["kind"].iloc[i]),
@@ -134,7 +134,7 @@ def classify_rejections(result, jumps: np.ndarray, gnss_table=None, inflate_prob
             "rejected_filter_inconsistent_t_s": [round(float(t), 3) for t in t_rej[other][:20]],
             "gnss_jumps_t_s": [round(float(t), 3) for t in jumps[:20]],
             "reinit": len(events), "reinit_after_gnss_jump": int(ev_jump.sum()),
-            "window_s": JUMP_WINDOW_S, "track_nis_limit": round(float(chdtri(3.0, 1.0 - inflate_prob)), 2),
+            "window_s": JUMP_WINDOW_S, "track_nis_limit": round(limit, 2),
             "evidence": evidence[:20]}
 
 
@@ -169,12 +169,19 @@ def _median_scale(passes: list[dict]) -> float:
     return SCALE_GRID[-1]
 
 
-def motion_noise_scale(rec, cfg: Mapping[str, Any], calibration=None) -> tuple[float, list[dict]]:
-    """``(s, passes)``: the white-noise scale that makes the GNSS innovations consistent and keeps the
-    filter locked on its aiding (steps 2 and 3 of the module docstring).  The chosen pass is the one
-    whose ``rejections`` the caller reports (``passes[-1]`` when it was run last, else by scale)."""
+def gnss_jumps(rec) -> np.ndarray:
+    """:func:`~bins500_graph.io.importers.gnss.position_jumps` of the recording's GNSS table (none without one)."""
     gnss = getattr(rec, "gnss", None)
-    jumps = position_jumps(gnss) if gnss is not None and len(gnss) else np.zeros(0)
+    return position_jumps(gnss) if gnss is not None and len(gnss) else np.zeros(0)
+
+
+def motion_noise_scale(rec, cfg: Mapping[str, Any], calibration=None,
+                       jumps: np.ndarray | None = None) -> tuple[float, list[dict]]:
+    """``(s, passes)``: the white-noise scale that makes the GNSS innovations consistent and keeps the
+    filter locked on its aiding (steps 2 and 3 of the module docstring; ``jumps``: :func:`gnss_jumps` when
+    the caller has them).  The chosen pass is the one whose ``rejections`` the caller reports (``passes[-1]``
+    when it was run last, else by scale)."""
+    jumps = gnss_jumps(rec) if jumps is None else jumps
     passes = []
     for s in SCALE_GRID:
         passes.append(_pass(rec, cfg, calibration, s, jumps))
@@ -243,7 +250,8 @@ def apply_tune(rec, cfg: Mapping[str, Any], calibration=None) -> tuple[dict[str,
         msg = lagging[0]["message"].split(";")[0]
         block["reasons"].append(f"{msg}: not repaired in this recording; import it again (docs/importers.md)")
         log.warning("--tune auto: %s: not repaired in this recording; import it again (docs/importers.md)", msg)
-    s, passes = motion_noise_scale(rec, tuned, calibration)
+    jumps = gnss_jumps(rec)
+    s, passes = motion_noise_scale(rec, tuned, calibration, jumps)
     chosen = next(p for p in passes if p["scale"] == s)
     stated = cfg["filter"]["gnss"].get("vel_window_s")
     if stated is None and vel_window_s(None, rec.meta.installation) == 0.0:
@@ -260,7 +268,6 @@ def apply_tune(rec, cfg: Mapping[str, Any], calibration=None) -> tuple[dict[str,
                                     f"{fit['rms_mps']['0']:.3g} m/s at the epoch, "
                                     f"{min(fit['rms_mps'].values()):.3g} m/s through the window)")
             log.info("--tune auto: %s", block["reasons"][-1])
-            jumps = position_jumps(rec.gnss)
             windowed: list[dict] = []
             s, windowed = _lock(rec, tuned, calibration, s, jumps, windowed, {})
             for p in windowed:

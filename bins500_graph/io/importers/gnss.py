@@ -217,7 +217,9 @@ def fill_default_sigmas(gnss: pd.DataFrame, *, path=None, what: str = "GNSS") ->
 
 
 def _local_ne(gnss: pd.DataFrame) -> np.ndarray:
-    """North/east [m] of each fix about the first (ellipsoid radii at the mean latitude)."""
+    """North/east [m] of each fix about the first along the ellipsoid (radii at the mean latitude): curvilinear,
+    so that differences between nearby fixes are in each fix's own local level frame, the frame of the logged
+    velocities (``base.transform.lla_to_ned`` projects onto the first fix's tangent plane instead)."""
     lat = gnss["lat"].to_numpy(float)
     lon = gnss["lon"].to_numpy(float)
     h = gnss["h"].to_numpy(float)
